@@ -20,7 +20,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from circuitqp.testing import random_qp  # noqa: E402
 from circuitqp.errors import CircuitQPError  # noqa: E402
 from circuitqp.reference import solve_reference  # noqa: E402
-from circuitqp.sim.ngspice import run_op  # noqa: E402
+from circuitqp.sim.ngspice_proc import run_op_isolated as run_op  # noqa: E402
 from circuitqp.synth import ArrayConfig, synthesize  # noqa: E402
 
 

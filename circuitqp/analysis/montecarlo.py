@@ -9,7 +9,10 @@ re-run alone with :func:`evaluate_sample`. A sample's circuit is the nominal net
 (:func:`circuitqp.sim.dc.solve_dc`, ideal diodes) and compared with the reference solution: the QP optimum
 (``circuitqp.reference.solve_reference``) when the sweep has a QP, else the nominal circuit. With
 ``input_spread`` > 0 every sample also moves the row inputs (relative, uniform) and its reference is the nominal
-ideal circuit at those inputs; that spreads the operating point so gain errors can be fitted.
+ideal circuit at those inputs; that spreads the operating point so gain errors can be fitted. With ``dynamic``
+(:class:`circuitqp.analysis.dynamic.DynamicConfig`) the first ``dynamic.samples`` samples are also realized with
+op-amp NICs and get eigen-stability, settling time and the error at the ADC instant (the realized-stage
+variation sources — op-amp GBW, offset, rails, crosstalk — act there).
 
 The output file is JSON lines: one header ``{"type": "header", "config": ..., "config_hash": ...}``, then one
 ``{"type": "sample", "index", "seed", "spawn_key", "x", "x_ref", "err", "active", "ok", ...}`` per sample, written
@@ -109,8 +112,15 @@ def sample_rngs(seed: int, index: int):
     return np.random.default_rng(a), np.random.default_rng(b)
 
 
-def evaluate_sample(problem: SweepProblem, variations, seed: int, index: int, input_spread: float = 0.0) -> dict:
-    """Run sample ``index`` alone (same result as inside a sweep): dict record (see module docstring)."""
+def evaluate_sample(problem: SweepProblem, variations, seed: int, index: int, input_spread: float = 0.0,
+                    dynamic=None) -> dict:
+    """Run sample ``index`` alone (same result as inside a sweep): dict record (see module docstring).
+
+    ``dynamic``: a :class:`circuitqp.analysis.dynamic.DynamicConfig` (or its JSON dict); samples with index <
+    ``dynamic.samples`` also get the op-amp realization's stability, settling time and ADC-instant error
+    (fields ``stable``, ``max_re_1_per_s``, ``settling_time_s``, ``x_dyn``, ``err_dyn``; see
+    :func:`circuitqp.analysis.dynamic.evaluate_dynamic`). The realized-stage sources draw from the variations
+    generator after the ideal ones, so the DC fields do not depend on ``dynamic``."""
     from circuitqp.sim.dc import solve_dc
     vs = V.parse_variations(variations)
     rng_in, rng_var = sample_rngs(seed, index)
@@ -135,23 +145,34 @@ def evaluate_sample(problem: SweepProblem, variations, seed: int, index: int, in
                    active=sorted(int(c.meta.get("row", -1)) for c in nl.by_kind("D") if dc.diode_on.get(c.name)))
     except CircuitQPError as e:   # an inconsistent sample circuit (e.g. no diode state) is a result, not a crash
         rec.update(ok=False, error=f"{type(e).__name__}: {e}", x=None, err=None, active=None)
+        nl = None
+    if dynamic is not None:
+        from circuitqp.analysis.dynamic import DynamicConfig, evaluate_dynamic
+        cfg = DynamicConfig.from_json(dynamic)
+        if index < cfg.samples:
+            if nl is None:
+                nl = V.apply_variations(nom, vs, sample_rngs(seed, index)[1])
+            rec["dynamic"] = True
+            rec.update(evaluate_dynamic(nl, vs, cfg, rng_var, x_ref, problem.out_range,
+                                        keep_wave=index < cfg.waves))
     return rec
 
 
 def _run_chunk(payload, indices):
-    problem, specs, seed, spread = payload
-    return [evaluate_sample(problem, specs, seed, i, spread) for i in indices]
+    problem, specs, seed, spread, dynamic = payload
+    return [evaluate_sample(problem, specs, seed, i, spread, dynamic) for i in indices]
 
 
 # ------------------------------------------------------------------------------------------------ results file
-def _config(problem: SweepProblem, vs, seed, input_spread) -> dict:
+def _config(problem: SweepProblem, vs, seed, input_spread, dynamic=None) -> dict:
     vals = [[c.name, c.value] for c in problem.netlist.components]
     fp = hashlib.sha256(json.dumps(vals, sort_keys=True).encode()).hexdigest()[:16]
     return {"problem": problem.name, "netlist_sha": fp, "variations": [v.spec() for v in vs], "seed": int(seed),
             "input_spread": float(input_spread), "x_ref": [float(v) for v in problem.x_ref],
             "out_range": None if problem.out_range is None else
             [None if not np.isfinite(v) else float(v) for v in problem.out_range],
-            "evaluator": "solve_dc (exact PL DC, ideal diodes)"}
+            "evaluator": "solve_dc (exact PL DC, ideal diodes)",
+            "dynamic": None if dynamic is None else dynamic.to_json()}
 
 
 def _hash(cfg: dict) -> str:
@@ -230,14 +251,16 @@ class SweepResult:
 
 def run_sweep(problem, variations, samples: int, out: str, seed: int = 0, scheduler=None,
               n_workers: int | None = None, chunk: int | None = None, input_spread: float = 0.0,
-              progress: bool = True, timeout: float = 5.0, design=None, client=None) -> SweepResult:
+              progress: bool = True, timeout: float = 5.0, design=None, client=None, dynamic=None) -> SweepResult:
     """Monte Carlo of ``samples`` samples into the JSONL file ``out`` (resumes an existing one).
 
     problem: QP / Design / Netlist / SweepProblem; variations: list of specs (see variations.parse_variations);
     seed: root seed (int >= 0); scheduler: None (LocalCluster, n_workers = cpu count, 1 thread each), an address,
     or "inline"; client: an open distributed.Client to reuse (overrides scheduler); design: Design or Netlist
     for a QP problem; chunk: samples per dask task (default ~ samples / (8 workers)); input_spread: relative spread of
-    the row inputs (0 = fixed operating point). All inputs are checked before any sample runs."""
+    the row inputs (0 = fixed operating point); dynamic: DynamicConfig / dict (op-amp realization, stability and
+    settling on the first ``dynamic.samples`` samples; needed by the realized-stage sources). All inputs are
+    checked before any sample runs."""
     t0 = time.perf_counter()
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples <= 0:
         raise SweepError(f"samples {samples!r} must be a positive integer")
@@ -254,7 +277,18 @@ def run_sweep(problem, variations, samples: int, out: str, seed: int = 0, schedu
         raise SweepError(f"output folder {d} does not exist")
     prob = prepare(problem, design)
     vs = V.validate_all(prob.netlist, variations)
-    cfg = _config(prob, vs, seed, input_spread)
+    dyn = None
+    if dynamic is not None:
+        from circuitqp.analysis.dynamic import DynamicConfig, realize_sample
+        dyn = DynamicConfig.from_json(dynamic)
+        real = realize_sample(prob.netlist, dyn, [], np.random.default_rng(0))
+        for v in V.realized(vs):
+            v.validate(real)
+    rz = V.realized(vs)
+    if rz and (dyn is None or dyn.samples == 0):
+        raise V.VariationError(f"{rz[0].name} acts on the op-amp realization: enable the dynamic evaluation "
+                               "(dynamic=DynamicConfig(samples=K > 0))")
+    cfg = _config(prob, vs, seed, input_spread, dyn)
     h = _hash(cfg)
     header, done = read_results(out, repair=True)
     if header is not None and header.get("config_hash") != h:
@@ -279,7 +313,8 @@ def run_sweep(problem, variations, samples: int, out: str, seed: int = 0, schedu
                     nw = 1 if client is None else max(1, len(client.scheduler_info().get("workers", {})))
                     size = chunk or max(1, min(50, len(pending) // (8 * nw) or 1))
                     chunks = [pending[k:k + size] for k in range(0, len(pending), size)]
-                    payload = (prob, [v.spec() for v in vs], int(seed), float(input_spread))
+                    payload = (prob, [v.spec() for v in vs], int(seed), float(input_spread),
+                               None if dyn is None else dyn.to_json())
                     for recs in _execute(client, payload, chunks):
                         for r in recs:
                             fh.write(json.dumps(r) + "\n")
@@ -302,7 +337,9 @@ def _execute(client, payload, chunks):
             yield _run_chunk(payload, c)
         return
     from distributed import as_completed
-    pf = client.scatter(payload, broadcast=True)
+    # one object under a fresh key: scattering the tuple would scatter its items under content-hash keys, which
+    # collide between consecutive sweeps on one client (a released key then vanishes under the next sweep's tasks)
+    [pf] = client.scatter([payload], broadcast=True, hash=False)
     futs = [client.submit(_run_chunk, pf, c, pure=False) for c in chunks]
     for fut in as_completed(futs):
         yield fut.result()

@@ -4,7 +4,9 @@ Each source is a small dataclass with ``validate(netlist)`` (checks parameters a
 it acts on; raises the :class:`VariationError` family before any work) and ``apply(netlist, rng)``, which changes
 element values of a netlist the caller owns. :func:`apply_variations` copies the nominal netlist first, so the
 original is never mutated. Sources that act on the measurement (ADC quantization) implement ``measure(voltages)``
-instead, applied by :func:`measure` to the node voltages before the readout map.
+instead, applied by :func:`measure` to the node voltages before the readout map. Sources marked (realized) act on
+the op-amp realization (``realize(netlist, "opamp")``) through :func:`apply_realized`; they need the dynamic
+evaluation of :mod:`circuitqp.analysis.dynamic` (:func:`apply_variations` skips them).
 
 Sources (``make_variation(name, **params)`` / :data:`REGISTRY`):
 
@@ -18,6 +20,11 @@ Sources (``make_variation(name, **params)`` / :data:`REGISTRY`):
 ``adc``             variable-node voltages quantized to N bits over [v_min, v_max] before the readout
 ``digipot``         flagged resistors (``meta["digipot"]`` or the listed rows) become rheostats
                     R = R_W + R_FS code / 2**bits, nearest code in [0, 2**bits]
+``opamp_gbw``       (realized) every op-amp's GBW (1 + e), e of tolerance ``spread_pct`` %, drawn per op-amp
+``opamp_offset``    (realized) input offset per op-amp, uniform in +-``vos_v`` V (or gaussian, 3-sigma)
+``opamp_rails``     (realized) supply rails V+ (1 + e1), V- (1 + e2), tolerance ``tol_pct`` %
+``crosstalk``       (realized) ``c_pair`` F between adjacent nets, PWM aggressor (``amplitude`` V, ``frequency``
+                    Hz) through ``c_aggressor`` F into victim nets; ADC ``sample_phase`` of the aggressor period
 ==================  =====================================================================================
 
 Tolerances are in percent (``tol_pct=1.0`` is 1 %). Randomness comes only from the ``rng``
@@ -49,6 +56,10 @@ class ToleranceError(VariationError):
 
 class BitsError(VariationError):
     """An N-bit resolution is not a positive integer."""
+
+
+class NegativeValueError(VariationError):
+    """A capacitance, voltage, frequency or other physical parameter is negative or not finite."""
 
 
 def _check_tol(tol_pct, what: str) -> float:
@@ -356,8 +367,197 @@ class Digipot(Variation):
             c.value = max(r, 1e-3)   # code 0 with zero wiper resistance: keep the element positive
 
 
+# ------------------------------------------------------------------------------------------------ realized stage
+def _check_nonneg(v, what: str, unit: str) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise NegativeValueError(f"{what} {v!r} is not a number ({unit})") from None
+    if not math.isfinite(x) or x < 0:
+        raise NegativeValueError(f"{what} = {v!r} {unit} must be a finite number >= 0")
+    return x
+
+
+def opamps(nl: Netlist) -> list:
+    """Op-amp macro-model prefixes (``meta["opamp"]``) of a realized netlist, in netlist order."""
+    seen = []
+    for c in nl.components:
+        p = c.meta.get("opamp") if c.role in ("opamp", "nic_opamp", "sd_opamp") else None
+        if p and p not in seen:
+            seen.append(p)
+    return seen
+
+
+class RealizedVariation(Variation):
+    """A source acting on the op-amp realization (``circuitqp.realize.realize(.., "opamp")``), not on the ideal
+    array: it needs the dynamic evaluation (:mod:`circuitqp.analysis.dynamic`). ``validate(nl)`` checks the
+    parameters always and the elements when ``nl`` is a realized netlist; ``apply`` changes the realized copy."""
+
+    stage = "realized"
+
+    def check(self) -> None:   # pragma: no cover - overridden
+        pass
+
+    def validate(self, nl):
+        self.check()
+        if nl.meta.get("realization", {}).get("type") == "opamp" and not opamps(nl):
+            raise VariationError(f"{self.name}: the realized netlist has no op-amps")
+
+
+@dataclass
+class OpAmpGBW(RealizedVariation):
+    """Gain-bandwidth spread: every op-amp's GBW becomes GBW (1 + e), e of tolerance ``spread_pct`` (%) drawn per
+    op-amp (uniform or gaussian 3-sigma). The macro-model's integrator capacitor C_Y = gm / (2 pi GBW) is scaled,
+    so the slew rate (gm V_w / C_Y) scales with the GBW, as for a faster or slower die of the same design."""
+
+    spread_pct: float = 20.0
+    dist: str = "uniform"
+    name = "opamp_gbw"
+
+    def check(self):
+        _check_tol(self.spread_pct, self.name)
+        _check_dist(self.dist, self.name)
+
+    def apply(self, nl, rng):
+        ps = opamps(nl)
+        e = _draw(rng, self.dist, self.spread_pct / 100.0, len(ps))
+        for p, ei in zip(ps, e):
+            nl[f"C{p.upper()}_Y"].value /= (1.0 + ei)
+
+
+@dataclass
+class OpAmpOffset(RealizedVariation):
+    """Input offset voltage per op-amp, uniform in [-vos_v, vos_v] or gaussian with sigma = vos_v / 3 (V); default
+    0.2 mV (OPA365/OPA2365 maximum at 25 degC, TI SBOS365). Modelled as the current gm * V_os injected where the
+    macro-model's input transconductance drives (the integrator, or the slew limiter's node), which is exactly an
+    offset source in series with the non-inverting input."""
+
+    vos_v: float = 200e-6
+    dist: str = "uniform"
+    name = "opamp_offset"
+
+    def check(self):
+        _check_nonneg(self.vos_v, f"{self.name}: vos_v", "V")
+        if self.vos_v >= 0.1:
+            raise VariationError(f"{self.name}: vos_v = {self.vos_v!r} V is not an input offset (use < 0.1 V)")
+        _check_dist(self.dist, self.name)
+
+    def apply(self, nl, rng):
+        from circuitqp.netlist.ir import GROUND, Component
+        ps = opamps(nl)
+        v = _draw(rng, self.dist, self.vos_v, len(ps))
+        for p, vi in zip(ps, v):
+            P = p.upper()
+            g = nl[f"G{P}_A"] if f"G{P}_A" in nl else nl[f"G{P}_B"]
+            nl.add(Component("I", f"IOS_{P}", (GROUND, g.nodes[1]), float(g.value * vi), role="opamp_offset",
+                             meta={"opamp": p, "vos_v": float(vi)}))
+
+
+@dataclass
+class RailSpread(RealizedVariation):
+    """Supply-rail spread: V+ -> V+ (1 + e1), V- -> V- (1 + e2), one draw per sample (one supply for every op-amp),
+    tolerance ``tol_pct`` (%) uniform or gaussian; the output clamps follow (rail minus the part's swing)."""
+
+    tol_pct: float = 5.0
+    dist: str = "uniform"
+    name = "opamp_rails"
+
+    def check(self):
+        _check_tol(self.tol_pct, self.name)
+        _check_dist(self.dist, self.name)
+
+    def validate(self, nl):
+        super().validate(nl)
+        if nl.meta.get("realization", {}).get("type") == "opamp" and not nl.by_role("opamp_rail"):
+            raise VariationError(f"{self.name}: the realized netlist has no op-amp rail sources")
+
+    def apply(self, nl, rng):
+        from circuitqp.devices.opamp import opamp_model
+        real = nl.meta.get("realization", {})
+        swing = opamp_model(real.get("part", "OPA2365")).swing
+        e1, e2 = _draw(rng, self.dist, self.tol_pct / 100.0, 2)
+        for c in nl.by_role("opamp_rail"):
+            if c.name.endswith("_OH"):
+                c.value = (c.value + swing) * (1.0 + e1) - swing
+            elif c.name.endswith("_OL"):
+                c.value = (c.value - swing) * (1.0 + e2) + swing
+
+
+@dataclass
+class Crosstalk(RealizedVariation):
+    """Electrical crosstalk (F, V, Hz): coupling capacitance ``c_pair`` between each adjacent pair of the nets
+    ``adjacency`` ("variable": the array's variable nets z*/zn* in netlist order, "row": c*/m*, or a list of net
+    names — a tether bundle or PCB neighbour order), and a PWM aggressor (square wave ``amplitude`` V at
+    ``frequency`` Hz, ``duty``, rise/fall ``edge`` s) coupled through ``c_aggressor`` into each net of ``victims`` (same choices). The ADC
+    samples at ``sample_phase`` (fraction of the aggressor period after its rising edge, in [0, 1)); None draws the
+    phase uniformly per sample (an unsynchronized ADC). Zero capacitances switch that part off."""
+
+    c_pair: float = 1e-12
+    c_aggressor: float = 1e-12
+    amplitude: float = 3.3
+    frequency: float = 100e3
+    duty: float = 0.5
+    edge: float = 20e-9
+    adjacency: object = "variable"
+    victims: object = "variable"
+    sample_phase: float | None = None
+    name = "crosstalk"
+
+    def check(self):
+        _check_nonneg(self.c_pair, f"{self.name}: c_pair", "F")
+        _check_nonneg(self.c_aggressor, f"{self.name}: c_aggressor", "F")
+        _check_nonneg(self.amplitude, f"{self.name}: amplitude", "V")
+        f = _check_nonneg(self.frequency, f"{self.name}: frequency", "Hz")
+        if f == 0:
+            raise NegativeValueError(f"{self.name}: frequency must be > 0 Hz")
+        if not (_check_nonneg(self.edge, f"{self.name}: edge", "s") > 0 and 2 * self.edge < 1.0 / f):
+            raise VariationError(f"{self.name}: edge {self.edge!r} s must be > 0 and below half the period")
+        if not (isinstance(self.duty, (int, float)) and 0 < self.duty < 1):
+            raise VariationError(f"{self.name}: duty {self.duty!r} must be in (0, 1)")
+        if self.sample_phase is not None and not (isinstance(self.sample_phase, (int, float))
+                                                  and 0 <= self.sample_phase < 1):
+            raise VariationError(f"{self.name}: sample_phase {self.sample_phase!r} must be in [0, 1) or None")
+        for what in ("adjacency", "victims"):
+            v = getattr(self, what)
+            if not (v in ("variable", "row") or (isinstance(v, (list, tuple)) and all(isinstance(n, str) for n in v))):
+                raise VariationError(f"{self.name}: {what} {v!r}: use 'variable', 'row' or a list of net names")
+
+    def nets(self, nl: Netlist, which) -> list:
+        from circuitqp.realize import net_class
+        if isinstance(which, str):
+            return [n for n in nl.nodes() if n != "0" and net_class(nl, n) == which]
+        return [str(n).lower() for n in which]
+
+    def validate(self, nl):
+        self.check()
+        if nl.meta.get("realization", {}).get("type") == "opamp":
+            have = set(nl.nodes())
+            for what in ("adjacency", "victims"):
+                ns = self.nets(nl, getattr(self, what))
+                if not ns:
+                    raise VariationError(f"{self.name}: {what} {getattr(self, what)!r} selects no net")
+                miss = [n for n in ns if n not in have]
+                if miss:
+                    raise VariationError(f"{self.name}: {what}: nets {miss} are not in the netlist")
+
+    def apply(self, nl, rng):
+        from circuitqp.realize import Aggressor, Parasitics, add_parasitics
+        adj = [(self.nets(nl, self.adjacency), self.c_pair)] if self.c_pair > 0 else []
+        agg = [Aggressor(self.nets(nl, self.victims), self.amplitude, self.frequency, self.c_aggressor,
+                         duty=self.duty, edge=self.edge)] if self.c_aggressor > 0 and self.amplitude > 0 else []
+        phase = float(rng.uniform(0.0, 1.0)) if self.sample_phase is None else float(self.sample_phase)
+        new = add_parasitics(nl, Parasitics(adjacency=adj, aggressors=agg))
+        new.meta["adc_phase"] = {"frequency": float(self.frequency), "phase": phase}
+        return new
+
+
 REGISTRY = {cls.name: cls for cls in (ResistorTolerance, ESeriesQuantization, NICMismatch, DACQuantization,
-                                      ADCQuantization, Digipot)}
+                                      ADCQuantization, Digipot, OpAmpGBW, OpAmpOffset, RailSpread, Crosstalk)}
+
+
+def realized(variations) -> list:
+    """The sources of ``variations`` that act on the op-amp realization."""
+    return [v for v in parse_variations(variations) if getattr(v, "stage", "ideal") == "realized"]
 
 
 def make_variation(name: str, **params) -> Variation:
@@ -412,8 +612,20 @@ def apply_variations(nl: Netlist, variations, rng: np.random.Generator) -> Netli
     """A varied copy of ``nl`` (the original is untouched); sources applied in list order."""
     out = copy_for_variation(nl)
     for v in parse_variations(variations):
-        v.apply(out, rng)
+        if getattr(v, "stage", "ideal") != "realized":
+            v.apply(out, rng)
     return out
+
+
+def apply_realized(nl: Netlist, variations, rng: np.random.Generator) -> Netlist:
+    """Apply the realized-stage sources (op-amp GBW, offset, rails, crosstalk) in list order to ``nl``, a realized
+    netlist the caller owns (e.g. fresh from ``realize``); returns the result (crosstalk returns a new netlist
+    with the coupling capacitors and aggressor sources)."""
+    for v in realized(variations):
+        r = v.apply(nl, rng)
+        if isinstance(r, Netlist):
+            nl = r
+    return nl
 
 
 def measure(voltages: dict, nl: Netlist, variations) -> np.ndarray:

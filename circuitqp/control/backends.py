@@ -176,7 +176,7 @@ class AnalogModelBackend(QPBackend):
     name = "analog-model"
 
     def __init__(self, ranges, sigma_pct: float = 1.0, bias_pct=0.0, latency_s: float = 0.0, seed: int = 0,
-                 exact: str = "fast"):
+                 exact: str = "fast", cov=None, source: str | None = None):
         ranges = np.asarray(ranges, float).reshape(-1)
         if ranges.size != 3 or np.any(~np.isfinite(ranges)) or np.any(ranges <= 0):
             raise InputError(f"analog-model: ranges must be 3 positive numbers [m/s^2], got {ranges.tolist()}")
@@ -191,6 +191,17 @@ class AnalogModelBackend(QPBackend):
             raise InputError(f"analog-model: exact = {exact!r}; use 'fast' or 'casadi'")
         self.ranges, self.sigma_pct, self.bias_pct, self.latency_s, self.seed = ranges, sigma_pct, bias, latency_s, seed
         self._sigma = sigma_pct / 100.0 * ranges
+        self._chol = None
+        if cov is not None:
+            C = np.asarray(cov, float)
+            if C.shape != (3, 3) or not np.all(np.isfinite(C)) or not np.allclose(C, C.T, rtol=1e-9, atol=0):
+                raise InputError(f"analog-model: cov must be a finite symmetric 3x3 matrix [(m/s^2)^2], got {C.shape}")
+            w, V = np.linalg.eigh(C)
+            if w.min() < -1e-9 * max(w.max(), 1e-300):
+                raise InputError(f"analog-model: cov is not positive semidefinite (smallest eigenvalue {w.min():.3g})")
+            self._chol = V * np.sqrt(np.clip(w, 0.0, None))   # C = F F^T, works for singular C too
+        self.cov = None if cov is None else np.asarray(cov, float)
+        self.source = source
         self._bias = bias / 100.0 * ranges
         self._rng = np.random.default_rng(seed)
         self._exact = ExactBackend() if exact == "fast" else DigitalBackend()
@@ -198,13 +209,34 @@ class AnalogModelBackend(QPBackend):
 
     def describe(self) -> dict:
         return {"name": self.name, "sigma_pct": self.sigma_pct, "bias_pct": self.bias_pct.tolist(),
-                "ranges": self.ranges.tolist(), "latency_s": self.latency_s, "seed": self.seed, "exact": self.exact}
+                "ranges": self.ranges.tolist(), "latency_s": self.latency_s, "seed": self.seed, "exact": self.exact,
+                "cov": None if self.cov is None else self.cov.tolist(), "error_model": self.source}
+
+    @classmethod
+    def from_error_model(cls, path, outputs=(0, 1, 2), seed: int = 0, exact: str = "fast",
+                         latency_s: float | None = None) -> "AnalogModelBackend":
+        """Backend drawing its error from a fitted error model (JSON written by ``circuitqp report``,
+        :class:`circuitqp.analysis.errormodel.ErrorModel`): bias (m/s^2) and the full noise covariance of the
+        three mu_qp outputs ``outputs`` (indices into the model's outputs), latency = its settling-time p95 (s)
+        unless ``latency_s`` is given. ``ranges`` are the model's output ranges."""
+        from circuitqp.analysis.errormodel import ErrorModel
+        m = ErrorModel.load(str(path))
+        idx = list(outputs)
+        if len(idx) != 3 or max(idx) >= m.n or min(idx) < 0:
+            raise InputError(f"error model {path}: outputs {idx} must be 3 indices below {m.n}")
+        p = m.backend_params(tuple(idx))
+        r = np.asarray(p["ranges"], float)
+        cov = np.asarray(m.cov, float)[np.ix_(idx, idx)]
+        lat = p["latency_s"] if latency_s is None else latency_s
+        return cls(ranges=r, sigma_pct=0.0, bias_pct=p["bias_pct"], latency_s=lat, seed=seed, exact=exact,
+                   cov=cov, source=str(path))
 
     def solve(self, qp) -> BackendResult:
         t0 = time.perf_counter()
         r = self._exact.solve(qp)
         x = r.x.copy()
-        err = self._bias + self._sigma * self._rng.standard_normal(3)
+        z = self._rng.standard_normal(3)
+        err = self._bias + (self._sigma * z if self._chol is None else self._chol @ z)
         x[:3] += err
         info = dict(r.info, error=err, wall_s=time.perf_counter() - t0)
         return BackendResult(x=x, latency_s=self.latency_s, info=info)

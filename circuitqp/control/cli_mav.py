@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -36,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma-pct", type=float, default=1.0,
                    help="analog-model Gaussian error, %% of each output's range (default 1)")
     p.add_argument("--bias-pct", type=float, default=0.0, help="analog-model constant bias, %% of range")
+    p.add_argument("--error-model", default=None,
+                   help="analog-model: draw bias, noise covariance and latency from a fitted error model "
+                        "(error_model.json written by `circuitqp report`) instead of --sigma-pct/--bias-pct")
     p.add_argument("--budget-ms", type=float, default=None,
                    help="override the timing model's computation budget [ms] (delay applied in the loop)")
     p.add_argument("--log-every", type=int, default=1, help="write every N-th attitude tick to the CSVs")
@@ -43,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also fly 100 Hz digital and 1000 Hz analog-model and draw them in distance.png")
 
 
-def _fly(rate, backend_name, duration, seed, sigma_pct, bias_pct, budget_ms):
+def _fly(rate, backend_name, duration, seed, sigma_pct, bias_pct, budget_ms, error_model=None):
     from circuitqp.control.backends import make_backend, BACKENDS
     from circuitqp.control.crazyflie import accel_bounds
     from circuitqp.control.scenario import fig5_scenario, simulate
@@ -54,8 +58,16 @@ def _fly(rate, backend_name, duration, seed, sigma_pct, bias_pct, budget_ms):
         raise InputError(f"--duration {duration!r}: must be a positive number of seconds")
     sc = fig5_scenario(duration=duration or 10.0)
     bnd = accel_bounds(sc.params)
-    be = make_backend(backend_name, ranges=bnd.mu_max - bnd.mu_min, sigma_pct=sigma_pct, bias_pct=bias_pct,
-                      seed=seed, n_obstacles=sc.obstacles.shape[0])
+    if error_model is not None:
+        if backend_name != "analog-model":
+            raise InputError(f"--error-model applies to --backend analog-model, not {backend_name!r}")
+        if not os.path.isfile(error_model):
+            raise InputError(f"--error-model {error_model!r}: no such file")
+        from circuitqp.control.backends import AnalogModelBackend
+        be = AnalogModelBackend.from_error_model(error_model, seed=seed)
+    else:
+        be = make_backend(backend_name, ranges=bnd.mu_max - bnd.mu_min, sigma_pct=sigma_pct, bias_pct=bias_pct,
+                          seed=seed, n_obstacles=sc.obstacles.shape[0])
     tm = TimingModel(n_obstacles=sc.obstacles.shape[0], extra_latency_s=getattr(be, "latency_s", 0.0)
                      if backend_name != "digital" else 0.0)
     if budget_ms is not None:
@@ -83,7 +95,8 @@ def run(args) -> int:
         if args.log_every < 1:
             raise InputError(f"--log-every {args.log_every}: must be >= 1")
         t0 = time.perf_counter()
-        res = _fly(args.rate, args.backend, args.duration, args.seed, args.sigma_pct, args.bias_pct, args.budget_ms)
+        res = _fly(args.rate, args.backend, args.duration, args.seed, args.sigma_pct, args.bias_pct, args.budget_ms,
+                   args.error_model)
         compare = []
         if args.compare:
             for rate, bk in ((100.0, "digital"), (1000.0, "analog-model")):

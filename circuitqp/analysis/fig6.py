@@ -1,0 +1,291 @@
+"""Section V / Fig. 6 reproduction: the input-saturation-only safety filter flown through position steps, with the
+analog solver (the fixed synthesized circuit + the physical crosstalk model of :mod:`circuitqp.analysis.crosstalk`)
+in the loop and the digital solution (casadi ``conic`` / daqp, ``circuitqp.control.backends.DigitalBackend``)
+computed on the same QP at every step, as the paper compares its tethered measurement with the real-time digital
+QP solution.
+
+Loop (as :func:`circuitqp.control.scenario.simulate`, without obstacles): at t_k = k / rate the digital side reads
+the state, forms mu_d = LQR (eq. 17) towards the step reference (v_ref = a_ref = 0), the QP box
+mu_min - mu_d <= mu_qp <= mu_max - mu_d (eq. 6 with the CLF/CBF rows disconnected, Section V), the DAC sets the
+six row sources, the ADC samples the readout at t_k + sample_delay (+ jitter) — at a PWM phase of the motor
+aggressors — and mu = clip(mu_d + mu_qp, mu_min, mu_max) takes effect after the computation budget on the
+1 kHz attitude loop (quaternion attitude control, motor mixing, RK4 plant, ``circuitqp.control.dynamics``). The
+motor PWM duties that drive the aggressors come from the plant's motor thrusts at t_k.
+
+Error: e_k = mu_qp,analog - mu_qp,digital (3,) [m/s^2]; RMS over all steps and axes, and as a percentage of the
+solver output range (the full-scale span 2 * full_scale of each mu_qp channel, 10 m/s^2 by default; the paper's
+0.4-0.5 m/s^2 = 4-5 % implies a ~10 m/s^2 range).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from circuitqp.analysis import crosstalk as xt
+from circuitqp.errors import InputError, SimulationError
+
+#: Position steps (t [s], x, y, z [m]): hover at 0.5 m, then x, y, z steps and back, each big enough that
+#: the LQR command (K_p = sqrt(40) = 6.3 1/s^2) leaves the acceleration box, so the filter intervenes.
+FIG6_STEPS = ((0.0, 0.0, 0.0, 0.5), (1.0, 1.5, 0.0, 0.5), (3.0, 1.5, 1.5, 0.5), (5.0, 1.5, 1.5, 1.8),
+              (7.0, 0.0, 0.0, 1.8), (9.0, 0.0, 0.0, 0.5))
+
+
+@dataclass
+class Fig6Config:
+    """Flight settings: steps ((t, x, y, z), ...) [s, m]; duration [s]; rate_hz position loop [Hz];
+    attitude_hz [Hz]; budget_s computation delay [s] (Table I hybrid: 0.6 ms); full_scale [m/s^2] of mu_qp;
+    seed of the ADC trigger jitter."""
+
+    steps: tuple = FIG6_STEPS
+    duration: float = 12.0
+    rate_hz: float = 1000.0
+    attitude_hz: float = 1000.0
+    budget_s: float = 0.6e-3
+    full_scale: float = 5.0
+    seed: int = 0
+    H_qp: tuple = (1.0, 1.0, 1.0)
+
+    def validate(self) -> "Fig6Config":
+        """Raise InputError for bad numbers; return self."""
+        st = np.asarray(self.steps, float)
+        if st.ndim != 2 or st.shape[1] != 4 or st.shape[0] < 1 or not np.all(np.isfinite(st)):
+            raise InputError(f"fig6 steps: need finite rows (t, x, y, z), got shape {st.shape}")
+        if np.any(np.diff(st[:, 0]) <= 0):
+            raise InputError("fig6 steps: times must increase")
+        for k in ("duration", "rate_hz", "attitude_hz", "full_scale"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"fig6 {k} = {v!r}: must be a finite positive number")
+        if not (math.isfinite(self.budget_s) and 0 <= self.budget_s <= 1.0 / self.rate_hz * (1 + 1e-9)):
+            raise InputError(f"fig6 budget_s = {self.budget_s!r}: must be in [0, 1/rate_hz]")
+        if int(round(self.duration * self.rate_hz)) < 1:
+            raise InputError(f"fig6 duration {self.duration} s is shorter than one control period")
+        return self
+
+
+@dataclass
+class Fig6Result:
+    """Logs per control step (M,): t [s]; r, r_ref (M, 3) [m]; mu_d, mu_qp_analog, mu_qp_digital, ripple
+    (M, 3) [m/s^2]; phase (M,) PWM phase at the ADC sample [0, 1); flip_risk (M,) bool; duty (M, motors) PWM
+    duties; plus metrics dict."""
+
+    preset: str
+    t: np.ndarray
+    r: np.ndarray
+    r_ref: np.ndarray
+    mu_d: np.ndarray
+    mu_qp_analog: np.ndarray
+    mu_qp_digital: np.ndarray
+    ripple: np.ndarray
+    phase: np.ndarray
+    flip_risk: np.ndarray
+    duty: np.ndarray = None
+    metrics: dict = field(default_factory=dict)
+
+
+def step_reference(t: float, steps: np.ndarray) -> np.ndarray:
+    """Piecewise-constant position reference (3,) [m] at time t [s] from rows (t_i, x, y, z)."""
+    i = int(np.searchsorted(steps[:, 0], t, side="right")) - 1
+    return steps[max(i, 0), 1:4].copy()
+
+
+def metrics(err: np.ndarray, output_range: float, digital: np.ndarray) -> dict:
+    """RMS error figures for errors err (M, 3) [m/s^2]: overall and per axis, in m/s^2 and % of ``output_range``
+    [m/s^2]; also % of each axis's flight span (peak-to-peak of the digital mu_qp (M, 3))."""
+    rms_axis = np.sqrt(np.mean(err ** 2, axis=0))
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    span = np.ptp(digital, axis=0)
+    return {"rms_error_mps2": rms, "rms_error_pct_range": 100.0 * rms / output_range,
+            "rms_error_xyz_mps2": rms_axis.tolist(),
+            "rms_error_xyz_pct_range": (100 * rms_axis / output_range).tolist(),
+            "max_abs_error_mps2": float(np.abs(err).max(initial=0.0)),
+            "digital_span_xyz_mps2": span.tolist(),
+            "rms_error_xyz_pct_span": [float(100 * a / s) if s > 0 else None for a, s in zip(rms_axis, span)],
+            "output_range_mps2": float(output_range)}
+
+
+def fly(preset="prototype", cfg: Fig6Config | None = None, circ: xt.SaturationCircuit | None = None,
+        progress=None, check: bool = True) -> Fig6Result:
+    """Fly the Fig. 6 step sequence with the analog filter under crosstalk ``preset`` (name or
+    :class:`~circuitqp.analysis.crosstalk.CrosstalkPreset`) in the loop; return logs and metrics
+    (see :func:`metrics`; also ``flip_risk_steps``, ``rms_error_unflagged_mps2`` (RMS over the steps without
+    flip risk, where the evaluator is exact), ``dc_state_sets``, ``wall_s``)."""
+    from circuitqp.control.backends import DigitalBackend
+    from circuitqp.control.crazyflie import CrazyflieParams, accel_bounds
+    from circuitqp.control.dynamics import NX, param_vector, run_ticks
+    from circuitqp.control.qp_builder import FilterData, design_lqr
+    cfg = (cfg or Fig6Config()).validate()
+    preset = xt.get_preset(preset)
+    wall0 = time.perf_counter()
+    params = CrazyflieParams()
+    circ = circ or xt.saturation_circuit(h=cfg.H_qp, full_scale=cfg.full_scale)
+    ev = xt.CrosstalkEvaluator(circ, preset)
+    dig = DigitalBackend(n=3, p=1)
+    lqr = design_lqr()
+    bounds = accel_bounds(params)
+    mu_min, mu_max = bounds.mu_min.copy(), bounds.mu_max.copy()
+    steps = np.asarray(cfg.steps, float)
+    period = 1.0 / cfg.rate_hz
+    n_per = max(1, int(math.ceil(cfg.attitude_hz / cfg.rate_hz - 1e-9)))
+    dt = period / n_per
+    delay_ticks = int(math.ceil(cfg.budget_s / dt - 1e-9))
+    n = int(round(cfg.duration * cfg.rate_hz))
+    P = param_vector(params)
+    OB = np.zeros((0, 13))
+    x = np.zeros(NX)
+    x[0:3] = steps[0, 1:4]
+    x[6] = 1.0
+    x[13:17] = params.hover_thrust / 4.0
+    work = np.zeros((5, NX))
+    fdv, fc, ost, bvals = np.zeros(3), np.zeros(4), np.zeros((0, 9)), np.zeros(0)
+    log_x = np.zeros((n * n_per + 1, NX))
+    log_t = np.zeros(n * n_per + 1)
+    log_b = np.zeros((n * n_per + 1, 0))
+    rng = np.random.default_rng(cfg.seed)
+    jitter = preset.sample_jitter * rng.standard_normal(n)
+    h = np.asarray(cfg.H_qp, float)
+    data = FilterData(h=h, A=np.zeros((1, 3)), b=np.array([np.inf]), lb=np.zeros(3), ub=np.zeros(3),
+                      mu_d=np.zeros(3))
+    L = {k: np.zeros((n, 3)) for k in ("r", "r_ref", "mu_d", "an", "dg", "rip")}
+    L["duty"] = np.zeros((n, preset.n_motors))
+    phase = np.zeros(n)
+    flip = np.zeros(n, bool)
+    mu_now = np.zeros(3)
+    K = lqr.K
+    for k in range(n):
+        t = k * period
+        r_ref = step_reference(t, steps)
+        xe = np.concatenate([x[0:3] - r_ref, x[3:6]])
+        mu_d = -K @ xe
+        lb = mu_min - mu_d
+        ub = mu_max - mu_d
+        data.lb, data.ub, data.mu_d = lb, ub, mu_d
+        z_dig = dig.solve(data).x
+        duties = xt.motor_duty(x[13:17], params.f_max)
+        z_an, info = ev.solve(lb, ub, duties, t + preset.sample_delay + jitter[k], check=check)
+        mu_c = np.minimum(np.maximum(mu_d + z_an, mu_min), mu_max)
+        L["r"][k], L["r_ref"][k], L["mu_d"][k] = x[0:3], r_ref, mu_d
+        L["an"][k], L["dg"][k], L["rip"][k] = z_an, z_dig, info["ripple"]
+        phase[k], flip[k], L["duty"][k] = info["phase"], info["flip_risk"], duties
+        run_ticks(x, mu_now, mu_c, delay_ticks, n_per, t, dt, P, OB, work, fdv, fc, ost, bvals, log_x, log_t,
+                  log_b, 1 + k * n_per)
+        mu_now = mu_c.copy()
+        if not np.all(np.isfinite(x[:6])):
+            raise InputError(f"fig6: the flight diverged at t = {t:.4f} s")
+        if progress is not None and k % 500 == 0:
+            progress(k, n)
+    res = Fig6Result(preset=preset.name, t=np.arange(n) * period, r=L["r"], r_ref=L["r_ref"], mu_d=L["mu_d"],
+                     mu_qp_analog=L["an"], mu_qp_digital=L["dg"], ripple=L["rip"], phase=phase, flip_risk=flip,
+                     duty=L["duty"])
+    m = metrics(L["an"] - L["dg"], circ.output_range, L["dg"])
+    err = L["an"] - L["dg"]
+    m.update(preset=preset.name, c_agg_F=preset.c_agg, c_adj_F=preset.c_adj, steps=n,
+             flip_risk_steps=int(flip.sum()), dc_state_sets=len(ev._cache),
+             rms_error_unflagged_mps2=float(np.sqrt(np.mean(err[~flip] ** 2))) if (~flip).any() else None,
+             saturated_steps=int(np.count_nonzero(np.abs(L["dg"]).max(axis=1) > 1e-9)),
+             tracking_rms_m=float(np.sqrt(np.mean(np.sum((L["r"] - L["r_ref"]) ** 2, axis=1)))),
+             wall_s=time.perf_counter() - wall0)
+    res.metrics = m
+    return res
+
+
+def calibrate(target_pct: float = 4.5, cfg: Fig6Config | None = None, c0: float | None = None,
+              tol_pct: float = 0.02, max_iter: int = 8, log=None) -> tuple[float, list]:
+    """CALIBRATION of the prototype's aggressor coupling c_agg [F]: secant iteration on log c_agg vs log RMS %
+    (the error is close to proportional to c_agg) until the default flight's RMS error of mu_qp is within
+    ``tol_pct`` (absolute %) of ``target_pct`` % of the output range. Returns (c_agg, [(c_agg, pct), ...])."""
+    cfg = cfg or Fig6Config()
+    base = xt.get_preset("prototype")
+    circ = xt.saturation_circuit(h=cfg.H_qp, full_scale=cfg.full_scale)
+    c = float(c0 or base.c_agg)
+    hist = []
+    for _ in range(max_iter):
+        pct = fly(base.replace(c_agg=c), cfg, circ=circ, check=False).metrics["rms_error_pct_range"]
+        hist.append((c, pct))
+        if log:
+            log(f"c_agg = {c * 1e12:.4f} pF -> {pct:.4f} %")
+        if abs(pct - target_pct) <= tol_pct:
+            break
+        if len(hist) >= 2 and hist[-1][1] != hist[-2][1]:
+            (c1, p1), (c2, p2) = hist[-2], hist[-1]
+            slope = (math.log(p2) - math.log(p1)) / (math.log(c2) - math.log(c1))
+            slope = slope if slope > 0.2 else 1.0
+        else:
+            slope = 1.0
+        c = c * math.exp((math.log(target_pct) - math.log(pct)) / slope)
+    return c, hist
+
+
+def validate_steps(res: Fig6Result, preset=None, circ: xt.SaturationCircuit | None = None, n_each: int = 3,
+                   seed: int = 0, periods_settle: float = 100.0, timeout_s: float = 120.0, log=None) -> dict:
+    """Check the fast evaluator against the native transient engine on steps of a flight: ``n_each`` random steps
+    with and ``n_each`` without the flip-risk flag (seeded). For each, the step's box and motor duties are run
+    through :func:`circuitqp.analysis.crosstalk.transient_reference` (exact engine, ``periods_settle`` PWM
+    periods; the BDF engine when the exact one refuses, e.g. on chattering diodes; each run is abandoned after
+    ``timeout_s`` s of wall time, main thread only) and compared at 8 phases. Returns {"flagged": [...], "unflagged": [...]} with per-step max |diff|
+    [m/s^2] and peak-to-peak ripple, plus summary maxima."""
+    from circuitqp.control.crazyflie import accel_bounds
+    preset = xt.get_preset(preset or res.preset)
+    circ = circ or xt.saturation_circuit()
+    ev = xt.CrosstalkEvaluator(circ, preset)
+    b = accel_bounds()
+    rng = np.random.default_rng(seed)
+    out = {}
+    for label, mask in (("flagged", res.flip_risk), ("unflagged", ~res.flip_risk)):
+        idx = np.flatnonzero(mask)
+        pick = rng.choice(idx, size=min(n_each, idx.size), replace=False) if idx.size else []
+        rows = []
+        for k in sorted(int(i) for i in pick):
+            lb, ub = b.mu_min - res.mu_d[k], b.mu_max - res.mu_d[k]
+            row = {"step": k, "t": float(res.t[k])}
+            for method in ("exact", "bdf"):
+                try:
+                    with _time_limit(timeout_s):
+                        ph, yt, ye = xt.transient_reference(ev, lb, ub, res.duty[k], periods_settle=periods_settle,
+                                                            method=method)
+                except (SimulationError, _Timeout) as exc:  # e.g. the exact engine's Zeno guard on chattering
+                    row[f"{method}_error"] = str(exc) or type(exc).__name__
+                    continue
+                row.update(engine=method, max_abs_diff_mps2=float(np.abs(yt - ye).max()),
+                           ripple_ptp_mps2=float(np.ptp(ye, axis=1).max()))
+                break
+            rows.append(row)
+            if log:
+                log(f"validate {label} step {k}: {row}")
+        out[label] = rows
+        out[f"{label}_max_abs_diff_mps2"] = max((r["max_abs_diff_mps2"] for r in rows if "engine" in r),
+                                                default=None)
+    return out
+
+
+class _Timeout(Exception):
+    """A validation run exceeded its wall-time limit."""
+
+
+class _time_limit:
+    """SIGALRM-based wall-time limit (s) for a block; a no-op off the main thread or without SIGALRM."""
+
+    def __init__(self, seconds: float):
+        self.seconds = seconds
+        self.armed = False
+
+    def __enter__(self):
+        import signal
+        import threading
+        if self.seconds and hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread():
+            def _raise(*_):
+                raise _Timeout(f"timed out after {self.seconds:g} s")
+            self.old = signal.signal(signal.SIGALRM, _raise)
+            signal.setitimer(signal.ITIMER_REAL, self.seconds)
+            self.armed = True
+        return self
+
+    def __exit__(self, *exc):
+        if self.armed:
+            import signal
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self.old)
+        return False
