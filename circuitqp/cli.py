@@ -66,7 +66,7 @@ def cmd_solve(args) -> int:
     if args.engine == "ideal":
         x = design.solve_ideal()
     else:
-        from circuitqp.sim.ngspice import run_op
+        from circuitqp.sim.ngspice_proc import run_op_isolated as run_op   # hard timeout: never hangs
         x = design.netlist.readout.apply(run_op(design.netlist, timeout=args.timeout))
     ref = solve_reference(design.qp)
     err = float(np.max(np.abs(x - ref.x)))

@@ -74,8 +74,28 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
         if rc == 0 and os.path.exists(summ):
             s = json.load(open(summ))
             report["report/mav"] = s
+            st = s.get("settling_time_s") or {}
             print(f"    RMS error {s.get('rms_error')}, {s.get('rms_error_pct_range')} % of range, "
-                  f"{s.get('samples')} samples")
+                  f"{s.get('samples')} samples; settling median {st.get('median')} s, p95 {st.get('p95')} s; "
+                  f"stable fraction {s.get('stable_fraction')}")
+    tool = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools", "reproduce_fig6.py")
+    if os.path.exists(tool):
+        import subprocess
+        import sys
+        dur = "4" if quick else "12"
+        png = os.path.join(out_dir, "fig6.png")
+        print(f"  Section V / Fig. 6: tools/reproduce_fig6.py --duration {dur} --out {png} --json")
+        pr = subprocess.run([sys.executable, tool, "--duration", dur, "--out", png, "--json"], capture_output=True,
+                            text=True, timeout=1800)
+        lines = [ln for ln in pr.stdout.splitlines() if ln.startswith("{")]
+        if pr.returncode == 0 and lines:
+            f6 = json.loads(lines[-1])
+            report["fig6"] = f6
+            print(f"    RMS error of mu_qp, % of range: prototype (calibrated crosstalk) "
+                  f"{f6['rms_error_pct_range']['prototype']:.3g}, improved layout "
+                  f"{f6['rms_error_pct_range']['improved']:.3g}")
+        else:
+            print(f"    failed (exit {pr.returncode}): {pr.stderr.strip().splitlines()[-1:] }")
     atomic_write_many({os.path.join(out_dir, "demo_summary.json"): json.dumps(report, indent=1, default=float)})
     print(f"  wrote {out_dir}/ (netlists, readout maps, demo_summary.json)")
     return 0

@@ -183,8 +183,12 @@ class QP:
         if regularize < 0 or not np.isfinite(regularize):
             raise NotPositiveDefiniteError(f"--regularize {regularize}: must be a finite number >= 0")
         qp = self if regularize == 0 else self.replace(H=self.H + regularize * sp.identity(self.n, format="csr"))
-        lam = qp.min_eigenvalue()
         scale = max(float(abs(qp.H).max()), 1e-300)
+        diagonal = qp.H.nnz == np.count_nonzero(qp.H.diagonal())
+        # diagonal H: its smallest entry is the eigenvalue (any n); large n: sparse proof, eigenvalue on failure
+        lam = _sparse_pd_certificate(qp.H, tol * scale) if (qp.n > 2000 or diagonal) else None
+        if lam is None:
+            lam = qp.min_eigenvalue()
         if lam <= tol * scale:
             hint = "" if regularize else " (pass --regularize EPS to add EPS*I explicitly)"
             raise NotPositiveDefiniteError(
@@ -232,3 +236,33 @@ class QP:
         if np.isfinite(self.ub).any():
             d["ub"] = vec(self.ub)
         return d
+
+
+def _sparse_pd_certificate(H: sp.csr_matrix, thresh: float):
+    """Cheap positive-definiteness proof for a large sparse symmetric H (O(nnz) or one sparse LDL'):
+    diagonal H -> its smallest entry (the exact smallest eigenvalue); strictly diagonally dominant with a
+    positive diagonal -> the Gershgorin lower bound; otherwise a symmetric-pivoting sparse LU (LDL') whose
+    pivots are all > thresh proves H positive definite (Sylvester); then a number above ``thresh`` is returned
+    (a lower bound when the Gershgorin bound is positive, else just the proof; no eigenvalue is computed).
+    Returns None when nothing is proved (the caller then computes the smallest eigenvalue, e.g. for the message)."""
+    import scipy.sparse.linalg as spla
+    d = H.diagonal()
+    off = np.asarray(abs(H).sum(axis=1)).reshape(-1) - np.abs(d)
+    if not np.any(off):
+        return float(d.min())
+    gersh = float(np.min(d - off))
+    if gersh > thresh:
+        return gersh
+    if np.any(d <= thresh):
+        return None
+    try:
+        lu = spla.splu(sp.csc_matrix(H), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+    except RuntimeError:
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None                     # a row interchange happened: not an LDL' of H
+    piv = lu.U.diagonal()
+    if piv.size and np.all(piv > thresh):
+        return float(max(gersh, thresh * (1 + 1e-12)))   # PD proved; the value only has to pass the test
+    return None

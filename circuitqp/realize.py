@@ -57,16 +57,36 @@ def net_class(nl: Netlist, net: str) -> str:
 def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_port: str = "ocs",
             nic_ratio: float = 0.1, nic_r2: float = 10e3, nic_comp: float = 0.0, nic_margin: float = 0.0,
             diodes: str = "keep", superdiode_gm: float = 1e-4,
-            rails: tuple | None = None, slew: bool = True, parasitics: "Parasitics | None" = None) -> Netlist:
+            rails: tuple | None = None, slew: bool = True, parasitics: "Parasitics | None" = None,
+            nic_min_headroom: float = 0.05) -> Netlist:
     """A new netlist for ``realization`` "ideal" or "opamp" (see module docstring).
 
     part: OpAmpModel or a name in PARTS; nic_port: "ocs" (port at the inverting input, open-circuit stable) or
     "scs"; nic_ratio = R1/R2 and nic_r2 (ohm) set the NIC's feedback divider; diodes: "keep" (near-ideal diodes)
     or "superdiode"; rails (V+, V-) override the part's supply; slew=False drops the slew-rate limiter;
     nic_margin: each NIC realizes (1 - nic_margin) of its negative conductance (robustness against resistor
-    tolerances at the price of a realization error)."""
+    tolerances at the price of a realization error); a float for every NIC or a dict with row indices and/or
+    the keys "ground" (NICs referenced to ground: the array's mirror/equality rows) and "source" (NICs referenced
+    to a row source: inequality rows); a row index overrides its group, unlisted NICs get 0; or "auto": the
+    NICs whose DC headroom (``nic_headroom``) is below ``nic_min_headroom`` are strengthened to reach it
+    (``auto_margins``), the others realized exactly."""
     if realization not in ("ideal", "opamp"):
         raise InputError(f"realization {realization!r}: use 'ideal' or 'opamp'")
+    if isinstance(nic_margin, str):
+        if nic_margin != "auto":
+            raise InputError(f"nic_margin {nic_margin!r}: use a number, a dict or 'auto'")
+        # the headroom condition g > G_ext is that of the port at the inverting input
+        nic_margin = auto_margins(netlist, nic_min_headroom) if realization == "opamp" and nic_port == "ocs" \
+            else 0.0
+    if isinstance(nic_margin, dict):
+        bad = {k: v for k, v in nic_margin.items()
+               if not ((isinstance(k, (int, np.integer)) or k in ("ground", "source")) and np.isfinite(v)
+                       and abs(v) < 1)}
+        if bad:
+            raise InputError("nic_margin: need {row index | 'ground' | 'source': margin with |margin| < 1}, got "
+                             f"{bad}")
+    elif not (np.isfinite(nic_margin) and abs(nic_margin) < 1):
+        raise InputError(f"nic_margin = {nic_margin}: must be a finite fraction with |margin| < 1")
     if diodes not in ("keep", "superdiode"):
         raise InputError(f"diodes {diodes!r}: use 'keep' or 'superdiode'")
     out = copy_netlist(netlist)
@@ -87,7 +107,11 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
                 if (ca, cb) != (a, b) or c.value >= 0:
                     raise NetlistError(f"{c.name}: a negative resistor must be 'G a b a b -g' with g > 0")
                 row = c.meta.get("row", len(out.components))
-                mb.nic(f"n{row}", a, b, -c.value * (1.0 - nic_margin), port=nic_port, ratio=nic_ratio,
+                if isinstance(nic_margin, dict):
+                    mg = nic_margin.get(row, nic_margin.get("ground" if b == GROUND else "source", 0.0))
+                else:
+                    mg = nic_margin
+                mb.nic(f"n{row}", a, b, -c.value * (1.0 - mg), port=nic_port, ratio=nic_ratio,
                        r2=nic_r2, c_comp=nic_comp, row=row)
             elif c.role == "diode" and c.kind == "D" and diodes == "superdiode":
                 row = c.meta.get("row", len(out.components))
@@ -96,13 +120,66 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
                 out.add(c)
         out.meta["realization"] = {"type": "opamp", "part": model.part, "source": model.source,
                                    "nic_port": nic_port, "nic_ratio": nic_ratio, "nic_r2": nic_r2,
-                                   "nic_comp": nic_comp, "nic_margin": nic_margin,
+                                   "nic_comp": nic_comp,
+                                   "nic_margin": dict(nic_margin) if isinstance(nic_margin, dict) else nic_margin,
                                    "diodes": diodes, "rails": [model.v_pos, model.v_neg],
                                    "slew_rate": model.sr, "gbw": model.gbw, "a0": model.a0}
     else:
         out.meta["realization"] = {"type": "ideal"}
     if parasitics is not None:
         out = add_parasitics(out, parasitics)
+    return out
+
+
+def nic_headroom(netlist: Netlist) -> dict:
+    """DC stability headroom of each negative resistor of an array netlist if realized by an ``ocs`` NIC.
+
+    A NIC with its port at the inverting input is stable at DC while its conductance g exceeds the conductance
+    G_ext that the rest of the circuit presents at its port (sources zeroed, the other negative resistors ideal,
+    diodes in their DC operating-point states): the op-amp's DC loop gain is A0*(R2/(R1+R2) - R_ext/(R_ext+Z)),
+    negative exactly when g > G_ext. Returns {row: 1 - G_ext/g}: the fraction by which that NIC may come out
+    weaker (resistor tolerances) before the array turns unstable; 1.0 for an open port (inactive row)."""
+    import scipy.sparse.linalg as spla
+    from circuitqp.sim.mna import Circuit
+    from circuitqp.sim.transient import operating_point
+    nl = copy_netlist(netlist)
+    ckt = Circuit(nl)
+    operating_point(ckt)
+    try:
+        lu = spla.splu(ckt.G.tocsc())
+    except RuntimeError:
+        raise NetlistError("nic_headroom: the DC matrix of the netlist is singular") from None
+    idx = {n: i for i, n in enumerate(ckt.names[:ckt.n_nets])}
+    out = {}
+    for c in nl.components:
+        if c.role != "negres" or c.kind != "G":
+            continue
+        a, b = c.nodes[0], c.nodes[1]
+        e = np.zeros(ckt.N)
+        if a != GROUND:
+            e[idx[a]] = 1.0
+        if b != GROUND:
+            e[idx[b]] -= 1.0
+        g = -c.value
+        z = float(e @ lu.solve(e))          # driving-point resistance with this negative resistor in place
+        # without it (Sherman-Morrison: G + g e e^T): R_ext = z / (1 + g z)
+        den = 1.0 + g * z
+        g_ext = den / z if z != 0 else np.inf
+        out[c.meta.get("row", c.name)] = float(1.0 - g_ext / g)
+    return out
+
+
+def auto_margins(netlist: Netlist, min_headroom: float = 0.05) -> dict:
+    """{row: margin} strengthening each NIC whose ``nic_headroom`` is below ``min_headroom`` just enough to reach
+    it (negative margins: the NIC realizes more than its nominal conductance); rows with enough headroom are not
+    listed (realized exactly)."""
+    if not 0 <= min_headroom < 1:
+        raise InputError(f"min_headroom = {min_headroom}: must be in [0, 1)")
+    out = {}
+    for row, h in nic_headroom(netlist).items():
+        if h < min_headroom:
+            # g' = g (1 - margin) with 1 - G_ext/g' = min_headroom  ->  1 - margin = (1 - h) / (1 - min_headroom)
+            out[row] = 1.0 - (1.0 - h) / (1.0 - min_headroom)
     return out
 
 
@@ -232,7 +309,10 @@ def qp_step(old: Netlist, new: Netlist, t_step: float = 0.0, t_rise: float = 1e-
 
 
 #: Reference op-amp realization defaults used by the CLI for QP inputs (see docs/transient.md): OPA2365 NICs with
-#: the port at the inverting input, R1/R2 = 0.1 (R2 = 10 kohm), a 1 nF compensation capacitor across R2, and the
-#: parasitic capacitances assumed for a compact two-layer board (F).
+#: the port at the inverting input, R1/R2 = 0.1 (R2 = 10 kohm), a 1 nF compensation capacitor across R2, every NIC
+#: with less than 5 % DC headroom strengthened to 5 % (``nic_margin="auto"``: for the MAV array only the row-15
+#: NIC, by 4.6 %, which keeps 1 %-resistor variants stable), and the parasitic capacitances assumed for a compact
+#: two-layer board (F). Pass ``nic_margin=REFERENCE["nic_margin"]`` (and ``nic_min_headroom``) to ``realize``.
 REFERENCE = {"part": "OPA2365", "nic_port": "ocs", "nic_ratio": 0.1, "nic_r2": 10e3, "nic_comp": 1e-9,
+             "nic_margin": "auto", "nic_min_headroom": 0.05,
              "c_variable": 5e-12, "c_row": 5e-12, "c_nic": 2e-12, "stop": 2e-3}

@@ -1,5 +1,9 @@
 """Reference (digital) QP solves with casadi's ``conic``: daqp by default, qpoases as the cross-check.
 
+daqp and qpoases are dense (n x n); above ``SPARSE_LIMIT`` variables the reference switches to casadi's sparse
+interior-point plugin piqp (``ReferenceSolution.solver`` says so), whose point is then made exact by the same
+active-set KKT polish (sparse LU, repaired for up to 12 rounds).
+
 qrqp and highs are refused: both return wrong points while reporting success on some problems.
 After the solver returns, the point is polished by one exact KKT solve on the solver's active set, so the
 reference is accurate to rounding when the active set is right (the polish is rejected if it is not).
@@ -18,7 +22,10 @@ import scipy.sparse.linalg as spla
 from circuitqp.errors import InputError, SimulationError
 from circuitqp.qp import QP
 
-ALLOWED = ("daqp", "qpoases")
+ALLOWED = ("daqp", "qpoases", "piqp")
+DENSE_SOLVERS = ("daqp", "qpoases")
+SPARSE_SOLVER = "piqp"
+SPARSE_LIMIT = 2000      # n above which the dense plugins are replaced by SPARSE_SOLVER
 REFUSED = {"qrqp": "returns wrong points while reporting success on some problems",
            "highs": "returns wrong points while reporting success on some problems"}
 
@@ -71,6 +78,8 @@ def _options(solver: str) -> dict:
         return {"error_on_fail": False}
     if solver == "qpoases":
         return {"printLevel": "none", "error_on_fail": False, "sparse": False, "schur": False}
+    if solver == "piqp":
+        return {"error_on_fail": False, "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "verbose": False}}
     return {"error_on_fail": False}
 
 
@@ -84,6 +93,8 @@ class ReferenceSolver:
             raise InputError(f"reference solver {solver!r} refused: {REFUSED[solver]}; use one of {ALLOWED}")
         if solver not in ALLOWED:
             raise InputError(f"unknown reference solver {solver!r}; use one of {ALLOWED}")
+        if solver in DENSE_SOLVERS and structure.n > SPARSE_LIMIT:
+            solver = SPARSE_SOLVER     # dense n x n plugins do not scale: sparse IPM + exact KKT polish
         self.solver = solver
         self.n = structure.n
         A = sp.vstack([structure.A_ineq, structure.A_eq]).tocsc() if (structure.p + structure.q) else \
@@ -138,56 +149,80 @@ def _project(M, spars: ca.Sparsity) -> list:
     return np.asarray(M[rows, cols]).reshape(-1).tolist()
 
 
-def _polish(qp: QP, sol: ReferenceSolution, A: sp.csc_matrix) -> ReferenceSolution:
-    """Solve the KKT system on the active set suggested by the multipliers; keep it only if it is a KKT point
-    at least as good as the solver's."""
+def _polish(qp: QP, sol: ReferenceSolution, A: sp.csc_matrix, rounds: int = 12) -> ReferenceSolution:
+    """Solve the KKT system on the active set suggested by the multipliers (one sparse LU), then repair the set
+    (add violated rows/bounds, drop those with a wrong-sign multiplier) for up to ``rounds`` solves; keep the
+    result only if it is a KKT point (feasible to 1e-9 relative, multiplier signs right) at least as good as the
+    solver's point (or the solver's point is infeasible beyond that tolerance)."""
     x0 = sol.x
     scale = max(1.0, float(np.abs(x0).max(initial=0.0)))
     tol = 1e-7 * scale
-    rhs = []
+    fin_in = np.isfinite(qp.b_ineq)
     # equality rows always, inequality rows where active
     r_ineq = qp.A_ineq @ x0 - qp.b_ineq if qp.p else np.zeros(0)
-    act_in = np.flatnonzero((sol.lam_a[:qp.p] > 0) | (np.abs(r_ineq) <= tol)) if qp.p else np.zeros(0, int)
-    act_in = act_in[np.isfinite(qp.b_ineq[act_in])]
-    blocks = []
-    if act_in.size:
-        blocks.append(qp.A_ineq[act_in])
-        rhs.append(qp.b_ineq[act_in])
-    if qp.q:
-        blocks.append(qp.A_eq)
-        rhs.append(qp.b_eq)
-    at_lb = np.flatnonzero(np.isfinite(qp.lb) & ((sol.lam_x < 0) | (np.abs(x0 - qp.lb) <= tol)))
-    at_ub = np.flatnonzero(np.isfinite(qp.ub) & ((sol.lam_x > 0) | (np.abs(x0 - qp.ub) <= tol)))
-    at_ub = np.setdiff1d(at_ub, at_lb)
-    fixed = np.concatenate([at_lb, at_ub])
-    if fixed.size:
-        E = sp.csr_matrix((np.ones(fixed.size), (np.arange(fixed.size), fixed)), shape=(fixed.size, qp.n))
-        blocks.append(E)
-        rhs.append(np.concatenate([qp.lb[at_lb], qp.ub[at_ub]]))
-    C = sp.vstack(blocks).tocsc() if blocks else sp.csc_matrix((0, qp.n))
-    d = np.concatenate(rhs) if rhs else np.zeros(0)
-    k = C.shape[0]
-    K = sp.bmat([[qp.H, C.T], [C, sp.csc_matrix((k, k))]], format="csc")
-    try:
-        lu = spla.splu(K)
-        z = lu.solve(np.concatenate([-qp.f, d]))
-    except RuntimeError:
-        return sol
-    if not np.all(np.isfinite(z)):
-        return sol
-    x = z[:qp.n]
-    mult = z[qp.n:]
-    # KKT sign checks: multipliers of inequality rows / bounds must have the right sign, x must be feasible
-    ni = act_in.size
-    nb0 = ni + qp.q
-    ok = qp.max_violation(x) <= 1e-9 * scale
-    ok &= bool(np.all(mult[:ni] >= -1e-9 * max(1, np.abs(mult).max(initial=0))))
-    mb = mult[nb0:]
-    ok &= bool(np.all(mb[:at_lb.size] <= 1e-9 * max(1, np.abs(mult).max(initial=0))))
-    ok &= bool(np.all(mb[at_lb.size:] >= -1e-9 * max(1, np.abs(mult).max(initial=0))))
-    if ok and qp.objective(x) <= sol.objective + 1e-9 * max(1.0, abs(sol.objective)):
-        return ReferenceSolution(x=x, objective=qp.objective(x), solver=sol.solver, success=True,
-                                 status=sol.status + " (polished)", lam_a=sol.lam_a, lam_x=sol.lam_x, polished=True)
+    # an active-set solver returns exact zeros for inactive multipliers; an interior-point one tiny values
+    lam_scale = max(float(np.abs(sol.lam_a).max(initial=0.0)), float(np.abs(sol.lam_x).max(initial=0.0)))
+    lthr = (1e-6 if sol.solver == SPARSE_SOLVER else 0.0) * lam_scale
+    act = np.zeros(qp.p, bool)
+    if qp.p:
+        act = ((sol.lam_a[:qp.p] > lthr) | (np.abs(r_ineq) <= tol)) & fin_in
+    lo = np.isfinite(qp.lb) & ((sol.lam_x < -lthr) | (np.abs(x0 - qp.lb) <= tol))
+    hi = np.isfinite(qp.ub) & ((sol.lam_x > lthr) | (np.abs(x0 - qp.ub) <= tol)) & ~lo
+    seen = set()
+    for _ in range(rounds):
+        key = (np.packbits(act).tobytes(), np.packbits(lo).tobytes(), np.packbits(hi).tobytes())
+        if key in seen:
+            return sol
+        seen.add(key)
+        act_in, at_lb, at_ub = np.flatnonzero(act), np.flatnonzero(lo), np.flatnonzero(hi)
+        blocks, rhs = [], []
+        if act_in.size:
+            blocks.append(qp.A_ineq[act_in])
+            rhs.append(qp.b_ineq[act_in])
+        if qp.q:
+            blocks.append(qp.A_eq)
+            rhs.append(qp.b_eq)
+        fixed = np.concatenate([at_lb, at_ub])
+        if fixed.size:
+            E = sp.csr_matrix((np.ones(fixed.size), (np.arange(fixed.size), fixed)), shape=(fixed.size, qp.n))
+            blocks.append(E)
+            rhs.append(np.concatenate([qp.lb[at_lb], qp.ub[at_ub]]))
+        C = sp.vstack(blocks).tocsc() if blocks else sp.csc_matrix((0, qp.n))
+        d = np.concatenate(rhs) if rhs else np.zeros(0)
+        k = C.shape[0]
+        K = sp.bmat([[qp.H, C.T], [C, sp.csc_matrix((k, k))]], format="csc")
+        try:
+            z = spla.splu(K).solve(np.concatenate([-qp.f, d]))
+        except RuntimeError:
+            return sol
+        if not np.all(np.isfinite(z)):
+            return sol
+        x = z[:qp.n]
+        mult = z[qp.n:]
+        # KKT sign checks: multipliers of inequality rows / bounds must have the right sign, x must be feasible
+        ni = act_in.size
+        nb0 = ni + qp.q
+        mtol = 1e-9 * max(1, np.abs(mult).max(initial=0))
+        ptol = 1e-9 * scale
+        m_in, mb = mult[:ni], mult[nb0:]
+        m_lb, m_ub = mb[:at_lb.size], mb[at_lb.size:]
+        ok = qp.max_violation(x) <= ptol
+        ok &= bool(np.all(m_in >= -mtol)) and bool(np.all(m_lb <= mtol)) and bool(np.all(m_ub >= -mtol))
+        if ok:
+            better = qp.objective(x) <= sol.objective + 1e-9 * max(1.0, abs(sol.objective))
+            if better or qp.max_violation(x0) > ptol:
+                return ReferenceSolution(x=x, objective=qp.objective(x), solver=sol.solver, success=True,
+                                         status=sol.status + " (polished)", lam_a=sol.lam_a, lam_x=sol.lam_x,
+                                         polished=True)
+            return sol
+        # repair the active set: drop wrong-sign multipliers, add violated rows and bounds
+        act[act_in[m_in < -mtol]] = False
+        lo[at_lb[m_lb > mtol]] = False
+        hi[at_ub[m_ub < -mtol]] = False
+        if qp.p:
+            act |= fin_in & ~act & (qp.A_ineq @ x - qp.b_ineq > ptol)
+        lo |= np.isfinite(qp.lb) & (x < qp.lb - ptol)
+        hi |= np.isfinite(qp.ub) & (x > qp.ub + ptol) & ~lo
     return sol
 
 

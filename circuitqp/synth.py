@@ -61,11 +61,12 @@ class Design:
     volts_per_unit: float
     clamped_rows: list
     config: ArrayConfig
+    dc_on: dict | None = field(default=None, repr=False)   # diode states of the final operating point (warm start)
 
     def solve_ideal(self) -> np.ndarray:
         """Original variables x (n,) from the exact DC operating point of the ideal circuit."""
         from circuitqp.sim.dc import solve_dc
-        return solve_dc(self.netlist, check=False).readout(self.netlist)
+        return solve_dc(self.netlist, check=False, initial_on=self.dc_on).readout(self.netlist)
 
     def summary(self) -> dict:
         """Counts and figures of merit for a one-line report."""
@@ -119,6 +120,7 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     from circuitqp.sim.dc import solve_dc
     shaping = HessianShaping(hessian, kappa=kappa, d=d)
     best = None
+    prev_on = None          # diode states of the previous balancing step: warm start of the sparse DC
     tried_split = False
     for it in range(config.balance_iterations + 1):
         try:
@@ -134,12 +136,13 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
                 break   # a balancing step left the resistor range: keep the best design so far
         # ---- voltage scaling: unit-scale operating point, then rails ---------------------------------------
         unit = shaped.to_netlist(None, config.diode_model, title=f"circuitqp {qp.name}")
-        op = solve_dc(unit, check=False)
+        op = solve_dc(unit, check=False, initial_on=prev_on)
+        prev_on = op.diode_on
         vin = shaped.v_in()
         s, vin_final, clamped = _voltage_scale(shaped, op, vin, config)
         var = max(abs(op.voltages.get(shaped.node_name(k), 0.0)) for k in range(2 * shaped.n)) * s
         if best is None or var > best[0] * 1.02:
-            best = (var, shaped, s, vin_final, clamped)
+            best = (var, shaped, s, vin_final, clamped, op.diode_on)
         if it == config.balance_iterations or kappa is not None:
             break
         # balance: rows whose centre voltage (their multiplier, eq. KKT) dwarfs the variables get larger
@@ -150,10 +153,10 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
         if np.all(offs <= 1.5 * vref):
             break
         arr = rescale_rows(arr, factor)
-    var, arr, s, vin_final, clamped = best
+    var, arr, s, vin_final, clamped, best_on = best
     zmap = xmap.compose(split_map)          # x from nu (2n node values in problem units)
     arr.volts_per_unit = s
-    P = zmap.dense() if sp.issparse(zmap.P) else np.asarray(zmap.P)
+    P = sp.csr_matrix(zmap.P) if sp.issparse(zmap.P) else np.asarray(zmap.P)   # sparse: n x 2n, nnz ~ 2n
     nodes = [arr.node_name(k) for k in range(2 * arr.n)]
     readout = Readout(nodes, P / s, zmap.o)
     nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
@@ -164,10 +167,10 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
                            "kappa": f"{arr.kappa:.6g}", "volts_per_unit": f"{s:.6g}"}
     nl.check()
     if config.nodeset:
-        nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1])
-    return Design(qp=qp, netlist=nl, array=arr, readout_map=AffineMap(P / s, zmap.o), method=hessian,
-                  hessian_error=arr.hessian_error(), kappa=arr.kappa, volts_per_unit=s, clamped_rows=clamped,
-                  config=config)
+        nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1], initial_on=best_on)
+    return Design(qp=qp, netlist=nl, array=arr, readout_map=AffineMap(readout.matrix, readout.offset),
+                  method=hessian, hessian_error=arr.hessian_error(), kappa=arr.kappa, volts_per_unit=s,
+                  clamped_rows=clamped, config=config, dc_on=best_on)
 
 
 def _scale_split_rows(arr: ArrayProblem) -> ArrayProblem:
@@ -182,11 +185,11 @@ def _scale_split_rows(arr: ArrayProblem) -> ArrayProblem:
     return rescale_rows(arr, factor)
 
 
-def _nodeset(nl: Netlist, diode: dict) -> dict:
+def _nodeset(nl: Netlist, diode: dict, initial_on: dict | None = None) -> dict:
     """Initial Newton guess for SPICE: the exact piecewise-linear operating point, with each conducting diode's
     cathode moved down by the Shockley forward drop N*Vt*ln(1 + I/IS) at its ideal current (Vt at 300.15 K)."""
     from circuitqp.sim.dc import solve_dc
-    op = solve_dc(nl, check=False)
+    op = solve_dc(nl, check=False, initial_on=initial_on)   # warm start for the sparse active-set method
     ns = {k: v for k, v in op.voltages.items() if k != "0"}
     vt = 1.380649e-23 * 300.15 / 1.602176634e-19 * float(diode.get("N", 1.0))
     IS = float(diode.get("IS", 1e-14))

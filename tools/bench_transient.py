@@ -12,9 +12,16 @@ between the engines is reported too (equal accuracy: ngspice's step is capped at
 Monte Carlo (``--mc N``): N parameter variants of the array (1 % resistors, 20 % parasitic capacitors, 10 %
 NIC compensation capacitors, seeded) for the ``dac`` stimulus: natively through ``circuitqp.sim.transient.monte_carlo``
 (one pattern, values restamped, event-free stretches batched across variants), and through ngspice one deck after
-the other (``--mc-ngspice K`` of them; when K < N the time is scaled to N and marked as extrapolated).
+the other (``--mc-ngspice K`` of them, or as many as fit in ``--mc-ngspice-budget`` seconds; when fewer than N ran,
+the time for N is the median run time x N and is marked as extrapolated).
 
 ``--json`` makes the last line ``{"native_median_s", "ngspice_median_s", "speedup", ...}`` for the ``dac`` case.
+``--design no-margin`` runs the cases on the previous reference (no NIC margins).
+
+Design tables (no timing): ``--margins`` (dominant eigenvalue vs op-amp GBW and row-node capacitance),
+``--robustness N`` (DC headroom per NIC row, predicted and by bisection on the eigen-analysis; stable fraction of N
+seeded tolerance variants per NIC design setting), ``--margin-accuracy`` (realization error of x per margin
+setting on the MAV QP and perturbed copies).
 """
 from __future__ import annotations
 
@@ -38,11 +45,14 @@ from circuitqp.synth import synthesize  # noqa: E402
 DAC_STEP = 0.01   # fraction of each row input changed by the DAC update
 
 
-def reference_array():
+def reference_array(margin=None):
+    """(design, netlist) of the MAV array in the REFERENCE op-amp realization (``margin`` overrides its NIC
+    margin, e.g. 0.0 for the previous, unmargined design)."""
     d = synthesize(mav_qp_example())
     par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=REFERENCE["c_row"], c_nic=REFERENCE["c_nic"])
     return d, realize(d.netlist, "opamp", nic_comp=REFERENCE["nic_comp"], nic_ratio=REFERENCE["nic_ratio"],
-                      nic_r2=REFERENCE["nic_r2"], parasitics=par)
+                      nic_r2=REFERENCE["nic_r2"], nic_margin=REFERENCE["nic_margin"] if margin is None else margin,
+                      nic_min_headroom=REFERENCE["nic_min_headroom"], parasitics=par)
 
 
 def stimulus(base, kind: str):
@@ -91,9 +101,10 @@ def with_values(nl, vals):
     return out
 
 
-def margin_tables(n_mc: int = 60) -> None:
-    """Markdown tables: dominant eigenvalue of the reference design vs op-amp GBW and row-node capacitance, and
-    the fraction of unstable Monte-Carlo variants vs the NIC conductance margin."""
+def margin_tables(n_mc: int = 60, uniform: bool = False) -> None:
+    """Markdown table: dominant eigenvalue of the reference design vs op-amp GBW and row-node capacitance; with
+    ``uniform`` also the fraction of unstable Monte-Carlo variants vs one NIC conductance margin for all NICs
+    (superseded by ``robustness``)."""
     from circuitqp.devices.opamp import PARTS
     from circuitqp.reference import solve_reference
     from circuitqp.sim.mna import Circuit
@@ -110,11 +121,15 @@ def margin_tables(n_mc: int = 60) -> None:
         cells = []
         for c in crows:
             par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=c, c_nic=REFERENCE["c_nic"])
-            nl = realize(d.netlist, "opamp", part=part, nic_comp=REFERENCE["nic_comp"], parasitics=par)
+            nl = realize(d.netlist, "opamp", part=part, nic_comp=REFERENCE["nic_comp"],
+                         nic_margin=REFERENCE["nic_margin"], nic_min_headroom=REFERENCE["nic_min_headroom"],
+                         parasitics=par)
             v = analyze_netlist(nl)
             re = v.dominant()["re"]
             cells.append(f"{'stable' if v.stable else '**unstable**'} ({re:.3g}/s)")
-        print(f"| {g / 1e6:g} MHz | " + " | ".join(cells) + " |")
+        print(f"| {g / 1e6:g} MHz | " + " | ".join(cells) + " |", flush=True)
+    if not uniform:
+        return
     print()
     print("| NIC conductance margin | nominal slowest/unstable mode (1/s) | max abs error of x | unstable variants |")
     print("|---|---|---|---|")
@@ -137,6 +152,140 @@ def margin_tables(n_mc: int = 60) -> None:
         print(f"| {margin:+.0%} | {v0.dominant()['re']:.4g} | {err:.3g} | {bad}/{n_mc} |")
 
 
+def _row_of_mode(mode) -> str:
+    """Row of the NIC (n<row>/un<row> nets) that dominates an unstable mode, or the first net."""
+    import re
+    for net in mode["nets"]:
+        m = re.match(r"^u?n(\d+)_", net)
+        if m:
+            return f"row {m.group(1)}"
+    return mode["nets"][0] if mode["nets"] else "?"
+
+
+def nic_headroom_bisect(tmax: float = 0.2, iters: int = 10) -> dict:
+    """Per NIC row: the smallest weakening t (the NIC realizing (1 - t) of its conductance, all else nominal)
+    that makes the MAV op-amp array unstable, by bisection on the eigen-analysis; None when still stable at
+    ``tmax``. A row with a small headroom is the one that tolerances tip over."""
+    from circuitqp.sim.stability import analyze_netlist
+    d = synthesize(mav_qp_example())
+    par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=REFERENCE["c_row"], c_nic=REFERENCE["c_nic"])
+    rows = sorted(c.meta.get("row") for c in d.netlist.components if c.role == "negres")
+
+    def stable(row, t):
+        nl = realize(d.netlist, "opamp", nic_comp=REFERENCE["nic_comp"], nic_ratio=REFERENCE["nic_ratio"],
+                     nic_r2=REFERENCE["nic_r2"], nic_margin={row: t}, parasitics=par)
+        try:
+            return analyze_netlist(nl).stable
+        except Exception:
+            return False
+    out = {}
+    for row in rows:
+        if stable(row, tmax):
+            out[row] = None
+            continue
+        lo, hi = 0.0, tmax
+        for _ in range(iters):
+            mid = 0.5 * (lo + hi) if hi / max(lo, 1e-6) < 4 else (hi * max(lo, 1e-6)) ** 0.5
+            if stable(row, mid):
+                lo = mid
+            else:
+                hi = mid
+        out[row] = hi
+    from circuitqp.realize import nic_headroom
+    pred = nic_headroom(d.netlist)
+    print("| row | weakening of its NIC that makes the array unstable (eigen-analysis, bisection) | DC headroom "
+          "1 - G_ext/g (`circuitqp.realize.nic_headroom`) |")
+    print("|---|---|---|")
+    for row, t in out.items():
+        print(f"| {row} | {'none up to %.0f %%' % (100 * tmax) if t is None else '%.3g %%' % (100 * t)} | "
+              f"{100 * pred[row]:.3g} % |", flush=True)
+    return out
+
+
+def margin_accuracy(n_qp: int = 3, seed: int = 3) -> None:
+    """Max abs error of x (DC operating point of the op-amp array vs casadi/daqp) for the MAV QP and ``n_qp``
+    seeded perturbations of its linear term (x3 pushed off its bound), per NIC margin setting."""
+    from circuitqp.reference import solve_reference
+    from circuitqp.sim.mna import Circuit
+    from circuitqp.sim.transient import operating_point
+    par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=REFERENCE["c_row"], c_nic=REFERENCE["c_nic"])
+    q0 = mav_qp_example()
+    rng = np.random.default_rng(seed)
+    settings = [("none", 0.0), ("auto (REFERENCE)", "auto"), ("row 15 5 % stronger", {15: -0.05}),
+                ("mirror rows 5 % stronger", {"ground": -0.05}), ("all 3 % stronger", -0.03)]
+    print("| QP | x (casadi/daqp) | " + " | ".join(f"error, margin {lab}" for lab, _ in settings) + " |")
+    print("|---" * (len(settings) + 2) + "|")
+    for k in range(n_qp + 1):
+        f = np.asarray(q0.f, float).copy()
+        if k:
+            f = f + rng.normal(0, 2, f.size)
+            f[3] = -abs(rng.normal(5, 2))
+        q = q0.replace(f=f)
+        xr = solve_reference(q).x
+        d = synthesize(q)
+        cells = []
+        for _, mg in settings:
+            nl = realize(d.netlist, "opamp", nic_comp=REFERENCE["nic_comp"], nic_margin=mg, parasitics=par)
+            ckt = Circuit(nl)
+            x = operating_point(ckt)
+            xe = nl.readout.apply({ckt.names[i]: x[i] for i in range(ckt.n_nets)})
+            cells.append(f"{np.abs(xe - xr).max():.2e}")
+        print(f"| {'MAV' if k == 0 else f'perturbed {k}'} | {np.round(xr, 3).tolist()} | " + " | ".join(cells)
+              + " |", flush=True)
+
+
+def robustness(n_var: int = 200, seed: int = 0, settings=None) -> list:
+    """Stable fraction of ``n_var`` seeded Monte-Carlo variants (``variants``) of the MAV op-amp array per NIC
+    design setting, with the nominal slowest mode and the nominal realization error of x (problem units) against
+    casadi/daqp. Prints a markdown table; returns its rows as dicts."""
+    from collections import Counter
+    from circuitqp.reference import solve_reference
+    from circuitqp.sim.mna import Circuit
+    from circuitqp.sim.stability import analyze
+    from circuitqp.sim.transient import operating_point
+    d = synthesize(mav_qp_example())
+    xref = solve_reference(d.qp).x
+    par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=REFERENCE["c_row"], c_nic=REFERENCE["c_nic"])
+    if settings is None:
+        settings = [("no margin (previous REFERENCE)", {"nic_margin": 0.0}),
+                    ("all NICs 3 % stronger", {"nic_margin": -0.03}),
+                    ("auto: headroom >= 5 % (REFERENCE)", {"nic_margin": "auto", "nic_min_headroom": 0.05}),
+                    ("auto: headroom >= 3 %", {"nic_margin": "auto", "nic_min_headroom": 0.03}),
+                    ("no margin, compensation 4.7 nF", {"nic_margin": 0.0, "nic_comp": 4.7e-9}),
+                    ("no margin, R1/R2 = 0.03", {"nic_margin": 0.0, "nic_ratio": 0.03})]
+    out = []
+    print(f"| NIC setting ({n_var} variants, seed {seed}) | nominal slowest mode (1/s) | nominal max abs error of x "
+          "| stable variants | unstable modes by row |")
+    print("|---|---|---|---|---|")
+    for label, kw in settings:
+        kw2 = {"nic_comp": REFERENCE["nic_comp"], "nic_ratio": REFERENCE["nic_ratio"], "nic_r2": REFERENCE["nic_r2"]}
+        kw2.update(kw)
+        base = realize(d.netlist, "opamp", parasitics=par, **kw2)
+        ckt = Circuit(base)
+        x = operating_point(ckt)
+        hint = ckt.states()
+        v0 = analyze(ckt)
+        err = float(np.abs(base.readout.apply({ckt.names[i]: x[i] for i in range(ckt.n_nets)}) - xref).max())
+        ok, rows = 0, Counter()
+        for v in variants(base, n_var, seed=seed):
+            ckt.set_values(v)
+            try:
+                operating_point(ckt, hint=hint)
+                verdict = analyze(ckt)
+            except Exception as exc:                 # counted as not stable, with its reason
+                rows[type(exc).__name__] += 1
+                continue
+            if verdict.stable:
+                ok += 1
+            else:
+                rows[_row_of_mode(verdict.dominant())] += 1
+        byrow = ", ".join(f"{k}: {c}" for k, c in rows.most_common()) or "-"
+        print(f"| {label} | {v0.dominant()['re']:.4g} | {err:.3g} | {ok}/{n_var} | {byrow} |", flush=True)
+        out.append({"setting": label, "kw": kw, "nominal_mode": v0.dominant()["re"], "x_error": err,
+                    "stable": ok, "variants": n_var, "unstable_by_row": dict(rows)})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=20, help="runs per engine and case (median)")
@@ -146,15 +295,33 @@ def main(argv=None) -> int:
     ap.add_argument("--mc", type=int, default=1000, help="Monte-Carlo variants (0: skip)")
     ap.add_argument("--mc-ngspice", type=int, default=1000, help="ngspice runs for the Monte-Carlo comparison")
     ap.add_argument("--ng-timeout", type=float, default=20.0, help="wall-clock limit per ngspice run (s)")
+    ap.add_argument("--mc-ngspice-budget", type=float, default=None,
+                    help="stop the ngspice Monte-Carlo loop after this many seconds (the runs done are reported; "
+                         "the time for all variants is then extrapolated from the median run)")
+    ap.add_argument("--design", choices=("reference", "no-margin"), default="reference",
+                    help="REFERENCE design, or the same without NIC margins (the previous reference)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--margins", action="store_true",
                     help="only print the stability-margin tables (op-amp GBW x row-node C; NIC conductance margin)")
+    ap.add_argument("--robustness", type=int, default=0, metavar="N",
+                    help="only print the stable fraction of N seeded tolerance variants per NIC design setting")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the --robustness variants")
+    ap.add_argument("--margin-accuracy", action="store_true",
+                    help="only print the realization error of x per NIC margin setting on perturbed MAV QPs")
     args = ap.parse_args(argv)
+    if args.margin_accuracy:
+        margin_accuracy()
+        return 0
+    if args.robustness:
+        nic_headroom_bisect()
+        print()
+        robustness(args.robustness, args.seed)
+        return 0
     if args.margins:
         margin_tables()
         return 0
-    d, base = reference_array()
-    report = {"netlist": {"nodes": len(base.nodes()), "components": len(base.components)},
+    d, base = reference_array(None if args.design == "reference" else 0.0)
+    report = {"design": args.design, "netlist": {"nodes": len(base.nodes()), "components": len(base.components)},
               "step_s": args.step, "stop_s": args.stop, "runs": args.runs}
     for case in [c for c in args.cases.split(",") if c]:
         nl = stimulus(base, case)
@@ -177,7 +344,11 @@ def main(argv=None) -> int:
         ts_ng, xf_ng = [], []
         from circuitqp.sim.metrics import settling_time
         ng_fail = 0
+        run_s = []
         for v in vs[:k]:
+            if args.mc_ngspice_budget is not None and time.perf_counter() - t0 > args.mc_ngspice_budget:
+                break
+            t_run = time.perf_counter()
             try:
                 r = ngspice.run_transient(with_values(nl, v), args.step, args.stop, tmax=args.step,
                                           timeout=args.ng_timeout)
@@ -185,19 +356,30 @@ def main(argv=None) -> int:
                 ng_fail += 1          # counted in the ngspice time: the loop had to wait for it
                 ts_ng.append(None)
                 xf_ng.append(np.full(nl.readout.matrix.shape[0], np.nan))
+                run_s.append(time.perf_counter() - t_run)
                 continue
             y = r.readout(nl.readout)
             ts_ng.append(settling_time(r.time, y))
             xf_ng.append(y[:, -1])
+            run_s.append(time.perf_counter() - t_run)
         t_ng = (time.perf_counter() - t0) if k else float("nan")
-        t_ng_n = t_ng * args.mc / k if k else float("nan")
+        k = len(run_s)
+        # all variants run: the measured loop time; otherwise the loop's total estimated as the mean run (halted runs
+        # count at their timeout, so this is a lower bound) times the number of variants; the median-based figure
+        # (robust to the halted tail, it underestimates the total) is reported beside it
+        t_ng_n = (t_ng if k == args.mc else float(np.mean(run_s)) * args.mc) if k else float("nan")
+        t_ng_med = (t_ng if k == args.mc else float(np.median(run_s)) * args.mc) if k else float("nan")
         fin = np.isfinite(mc["x_final"][:k]).all(axis=1) & np.isfinite(np.array(xf_ng)).all(axis=1)
         agree = float(np.max(np.abs(np.array(xf_ng)[fin] - mc["x_final"][:k][fin]))) if k and fin.any() \
             else float("nan")
         tsd = [abs(a - b) for a, b in zip(ts_ng, mc["settling_time"][:k]) if a is not None and b is not None]
         report["monte_carlo"] = {"variants": args.mc, "native_s": t_nat, "ngspice_runs": k, "ngspice_s": t_ng,
+                                 "ngspice_run_median_s": float(np.median(run_s)) if k else None,
+                                 "ngspice_run_mean_s": float(np.mean(run_s)) if k else None,
+                                 "ngspice_run_max_s": float(np.max(run_s)) if k else None,
                                  "ngspice_s_for_all": t_ng_n, "extrapolated": k < args.mc,
-                                 "speedup": t_ng_n / t_nat, "max_final_x_diff": agree,
+                                 "speedup": t_ng_n / t_nat, "speedup_median_based": t_ng_med / t_nat,
+                                 "max_final_x_diff": agree,
                                  "max_settling_time_diff_s": max(tsd) if tsd else None,
                                  "native_batched_variants": mc["batched"], "native_counters": mc["counters"],
                                  "unstable_variants": int(sum(1 for v in mc["stable"] if not v)),

@@ -47,7 +47,7 @@ def _emit(rec: dict) -> None:
 def _circuit(qp, get_ref, rec: dict, ngspice_timeout: float, regularize: float = 0.0, prefix: str = "") -> bool:
     """synth -> (reference: ``get_ref()``) -> ideal -> ngspice for one (possibly regularized) QP; fills rec; True
     when synthesis succeeded."""
-    from circuitqp.sim.ngspice import run_op
+    from circuitqp.sim.ngspice_proc import run_op_isolated as run_op
     from circuitqp.synth import synthesize
     t = time.perf_counter()
     try:

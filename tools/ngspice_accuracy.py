@@ -32,12 +32,15 @@ def main(argv=None) -> int:
     ap.add_argument("--diode-n", type=float, default=None, help="diode emission coefficient (default: ArrayConfig)")
     ap.add_argument("--tight", action="store_true",
                     help="ngspice .op tolerances reltol=1e-9 abstol=1e-15 vntol=1e-12 gmin=1e-15")
+    ap.add_argument("--reltol", type=float, default=None, help="ngspice .op reltol (default: ArrayConfig)")
     a = ap.parse_args(argv)
     cfg = ArrayConfig()
     if a.diode_n is not None:
         cfg.diode_model = (cfg.diode_model[0], {**cfg.diode_model[1], "N": a.diode_n})
     if a.tight:
         cfg.spice_options = {"reltol": 1e-9, "abstol": 1e-15, "vntol": 1e-12, "gmin": 1e-15, "itl1": 1000}
+    if a.reltol is not None:
+        cfg.spice_options = {**cfg.spice_options, "reltol": a.reltol}
     rng = np.random.default_rng(a.seed)
     errs, fails, unreal, signal = [], [], 0, []
     for k in range(a.count):

@@ -256,7 +256,7 @@ def rescale(circ: SaturationCircuit, alpha: float) -> SaturationCircuit:
     from circuitqp.realize import copy_netlist
     nl = copy_netlist(circ.netlist)
     ro = circ.netlist.readout
-    nl.readout = Readout(list(ro.nodes), np.asarray(ro.matrix, float) / alpha, np.asarray(ro.offset, float))
+    nl.readout = Readout(list(ro.nodes), np.asarray(ro.dense(), float) / alpha, np.asarray(ro.offset, float))
     for name in circ.rowsrc:
         nl[name].value = float(nl[name].value) * alpha
     return replace(circ, netlist=nl, gain=circ.gain * alpha, alpha=circ.alpha * alpha)
@@ -481,7 +481,7 @@ class CrosstalkEvaluator:
         self.w0[self.agg_cols] = 0.0
         ro = self.netlist.readout
         self.ro_rows = np.array([ckt.index[n] for n in ro.nodes], int)
-        self.ro_mat = np.asarray(ro.matrix, float)
+        self.ro_mat = np.asarray(ro.dense(), float)
         self.ro_off = np.asarray(ro.offset, float)
         self.n_phase = int(flip_check_phases)
         self._cache = {}

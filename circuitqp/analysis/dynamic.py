@@ -144,7 +144,7 @@ def quiet(nl):
 def ripple(nl, sources, times, harmonics: int = 256) -> np.ndarray:
     """Readout ripple (n, len(times)) from :func:`ripple_nodes` through the readout matrix."""
     v = ripple_nodes(nl, sources, times, harmonics)
-    M = np.asarray(nl.readout.matrix, float)
+    M = np.asarray(nl.readout.dense(), float)
     V = np.vstack([v[n] if n != "0" else np.zeros(np.size(times)) for n in nl.readout.nodes])
     return M @ V
 

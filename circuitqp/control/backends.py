@@ -297,7 +297,8 @@ class AnalogCircuitBackend(QPBackend):
         design = self._synth.synthesize(q, **self.synth_kw)
         ref = rz.REFERENCE
         par = rz.Parasitics(c_variable=ref["c_variable"], c_row=ref["c_row"], c_nic=ref["c_nic"])
-        nl = rz.realize(design.netlist, "opamp", nic_comp=ref["nic_comp"], parasitics=par)
+        nl = rz.realize(design.netlist, "opamp", nic_comp=ref["nic_comp"], nic_margin=ref["nic_margin"],
+                        nic_min_headroom=ref["nic_min_headroom"], parasitics=par)
         new = {c.name: c.value for c in nl.by_role("rowsrc")}
         start = rz.copy_netlist(nl)
         for name in new:

@@ -69,21 +69,53 @@ class Component:
             raise NetlistError(f"component {self.name}: diode needs a model name")
 
 
+DENSE_READOUT_LIMIT = 200_000   # readout matrices with more entries are kept (and written) sparse
+
+
 @dataclass
 class Readout:
-    """Original QP variables from node voltages: x = matrix @ V(nodes) + offset. matrix (n, k), offset (n,)."""
+    """Original QP variables from node voltages: x = matrix @ V(nodes) + offset. matrix (n, k), offset (n,).
+
+    ``matrix`` may be dense (array-like) or scipy.sparse; it is kept as a dense ``np.ndarray`` when it has at most
+    DENSE_READOUT_LIMIT entries (so small designs keep the plain list form in JSON) and as ``scipy.sparse.csr_matrix``
+    otherwise. JSON: ``{"nodes": [...], "matrix": [[...]] | {"format": "csr", "shape": [n, k], "indptr": [...],
+    "indices": [...], "data": [...]} | {"format": "coo", "shape": [n, k], "row": [...], "col": [...],
+    "data": [...]}, "offset": [...]}``; :meth:`from_json` accepts all three."""
 
     nodes: list
-    matrix: np.ndarray
+    matrix: object
     offset: np.ndarray
 
     def __post_init__(self):
+        import scipy.sparse as sp
         self.nodes = [str(n).lower() for n in self.nodes]
-        self.matrix = np.atleast_2d(np.asarray(self.matrix, dtype=float))
         self.offset = np.asarray(self.offset, dtype=float).reshape(-1)
+        M = self.matrix
+        if sp.issparse(M):
+            M = sp.csr_matrix(M, dtype=float)
+            if M.shape[0] * M.shape[1] <= DENSE_READOUT_LIMIT:
+                M = M.toarray()
+        else:
+            M = np.atleast_2d(np.asarray(M, dtype=float))
+            if M.size > DENSE_READOUT_LIMIT:
+                M = sp.csr_matrix(M)
+        self.matrix = M
         if self.matrix.shape != (self.offset.size, len(self.nodes)):
             raise NetlistError(f"readout: matrix shape {self.matrix.shape} does not match "
                                f"{self.offset.size} outputs x {len(self.nodes)} nodes")
+        data = self.matrix.data if sp.issparse(self.matrix) else self.matrix
+        if not np.all(np.isfinite(data)) or not np.all(np.isfinite(self.offset)):
+            raise NetlistError("readout: matrix and offset must be finite")
+
+    @property
+    def is_sparse(self) -> bool:
+        """True when ``matrix`` is held (and written) as a sparse CSR matrix."""
+        import scipy.sparse as sp
+        return sp.issparse(self.matrix)
+
+    def dense(self) -> np.ndarray:
+        """``matrix`` as a dense (n, k) array (for consumers that index it; sparse-aware code should not)."""
+        return self.matrix.toarray() if self.is_sparse else self.matrix
 
     def apply(self, voltages) -> np.ndarray:
         """x (n,) from a mapping node->voltage (V), or an array of shape (k,) or (k, T) in ``nodes`` order."""
@@ -91,18 +123,56 @@ class Readout:
             v = np.array([voltages[n] if n != GROUND else 0.0 for n in self.nodes], dtype=float)
         else:
             v = np.asarray(voltages, dtype=float)
-        out = self.matrix @ v
+        out = np.asarray(self.matrix @ v)
         return out + (self.offset if out.ndim == 1 else self.offset[:, None])
 
     def to_json(self) -> dict:
-        return {"nodes": self.nodes, "matrix": self.matrix.tolist(), "offset": self.offset.tolist()}
+        if self.is_sparse:
+            M = self.matrix
+            mat = {"format": "csr", "shape": [int(M.shape[0]), int(M.shape[1])], "indptr": M.indptr.tolist(),
+                   "indices": M.indices.tolist(), "data": M.data.tolist()}
+        else:
+            mat = self.matrix.tolist()
+        return {"nodes": self.nodes, "matrix": mat, "offset": self.offset.tolist()}
 
     @classmethod
     def from_json(cls, d: dict) -> "Readout":
         missing = {"nodes", "matrix", "offset"} - set(d)
         if missing:
             raise NetlistError(f"readout file: missing keys {sorted(missing)}")
-        return cls(d["nodes"], d["matrix"], d["offset"])
+        return cls(d["nodes"], _matrix_from_json(d["matrix"]), d["offset"])
+
+
+def _matrix_from_json(m):
+    """Dense nested lists, or a {"format": "csr"|"coo", ...} dict, as a matrix (NetlistError when malformed)."""
+    if not isinstance(m, dict):
+        return m
+    import scipy.sparse as sp
+    fmt = m.get("format")
+    try:
+        shape = tuple(int(v) for v in m["shape"])
+        if len(shape) != 2 or min(shape) < 0:
+            raise ValueError(f"shape {m['shape']}")
+        if fmt == "csr":
+            indptr = np.asarray(m["indptr"], dtype=np.int64)
+            indices = np.asarray(m["indices"], dtype=np.int64)
+            data = np.asarray(m["data"], dtype=float)
+            if (indptr.size != shape[0] + 1 or indptr[0] != 0 or np.any(np.diff(indptr) < 0)
+                    or indptr[-1] != data.size or indices.size != data.size
+                    or (indices.size and (indices.min() < 0 or indices.max() >= shape[1]))):
+                raise ValueError("inconsistent indptr/indices/data")
+            return sp.csr_matrix((data, indices, indptr), shape=shape)
+        if fmt == "coo":
+            row = np.asarray(m["row"], dtype=np.int64)
+            col = np.asarray(m["col"], dtype=np.int64)
+            data = np.asarray(m["data"], dtype=float)
+            if not (row.size == col.size == data.size) or (row.size and (
+                    row.min() < 0 or row.max() >= shape[0] or col.min() < 0 or col.max() >= shape[1])):
+                raise ValueError("inconsistent row/col/data")
+            return sp.csr_matrix((data, (row, col)), shape=shape)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise NetlistError(f"readout file: bad sparse matrix ({exc})") from None
+    raise NetlistError(f"readout file: matrix format {fmt!r} unknown (use nested lists, 'csr' or 'coo')")
 
 
 @dataclass

@@ -61,8 +61,7 @@ class RowScaling(Reduction):
         W = sp.csr_matrix(arr.W)
         gmin, gmax = 1.0 / self.r_max, 1.0 / self.r_min
         S = arr.row_sums()
-        wmin = np.array([W.data[W.indptr[i]:W.indptr[i + 1]].min() if W.indptr[i + 1] > W.indptr[i] else np.nan
-                         for i in range(W.shape[0])])
+        wmin = _row_min(W)
         need = S / wmin
         bad = np.flatnonzero(need > gmax / gmin * (1 + 1e-12))
         if bad.size:
@@ -84,13 +83,22 @@ def rescale_rows(arr: ArrayProblem, factor: np.ndarray) -> ArrayProblem:
     gmin, gmax = arr.info["g_range"]
     W = sp.csr_matrix(arr.W)
     S = arr.row_sums()
-    wmin = np.array([W.data[W.indptr[i]:W.indptr[i + 1]].min() for i in range(W.shape[0])])
+    wmin = _row_min(W)
     lo, hi = gmin / wmin, gmax / S
     f = np.clip(factor, lo * (1 + 1e-9), hi * (1 - 1e-9))
     info = dict(arr.info)
     info["row_scale"] = info.get("row_scale", np.ones(arr.rows)) * f
     return ArrayProblem(n=arr.n, W=sp.csr_matrix(sp.diags(f) @ W), b=f * arr.b, kind=arr.kind, Ht=arr.Ht,
                         row_origin=arr.row_origin, in_siemens=True, info=info)
+
+
+def _row_min(W: sp.csr_matrix) -> np.ndarray:
+    """Smallest stored entry of each row of W (r,); NaN for an empty row."""
+    out = np.full(W.shape[0], np.nan)
+    nz = np.diff(W.indptr) > 0
+    if W.nnz:
+        out[nz] = np.minimum.reduceat(W.data, W.indptr[:-1][nz])
+    return out
 
 
 def _label(arr: ArrayProblem, i: int) -> str:
@@ -150,16 +158,20 @@ class HessianShaping(Reduction):
             return out, AffineMap.identity(n)
         # exact ---------------------------------------------------------------
         Mc = sp.triu(M, 1).tocoo()
-        Hc = sp.triu(Ht, 1).tocsr()
-        pairs = {(int(p), int(q)): float(v) for p, q, v in zip(Mc.row, Mc.col, Mc.data)}
-        Hco = Hc.tocoo()
-        for p, q in zip(Hco.row, Hco.col):
-            pairs.setdefault((int(p), int(q)), 0.0)
-        keys = list(pairs)
-        Mpq = np.array([pairs[k] for k in keys]) if keys else np.zeros(0)
-        Hpq = np.array([Hc[p, q] for p, q in keys]) if keys else np.zeros(0)
-        P = np.array([k[0] for k in keys], int)
-        Q = np.array([k[1] for k in keys], int)
+        Hco = sp.triu(Ht, 1).tocsr().tocoo()
+        # off-diagonal pairs: those of M (in M's order), then those only in Ht (vectorized, O(nnz log nnz))
+        lin_m = Mc.row.astype(np.int64) * n + Mc.col
+        lin_h = Hco.row.astype(np.int64) * n + Hco.col
+        extra = ~np.isin(lin_h, lin_m)
+        lin = np.concatenate([lin_m, lin_h[extra]])
+        Mpq = np.concatenate([Mc.data.astype(float), np.zeros(int(extra.sum()))])
+        order = np.argsort(lin_h, kind="stable")
+        pos = np.searchsorted(lin_h[order], lin)
+        pos_c = np.minimum(pos, max(lin_h.size - 1, 0))
+        hit = (pos < lin_h.size) & (lin_h[order][pos_c] == lin) if lin_h.size else np.zeros(lin.size, bool)
+        Hpq = np.where(hit, Hco.data[order][pos_c] if lin_h.size else 0.0, 0.0)
+        P = (lin // n).astype(int)
+        Q = (lin % n).astype(int)
         h = Ht.diagonal()
         m = M.diagonal()
         tiny = 1e-13 * max(float(np.abs(M.data).max(initial=0)), 1e-300)

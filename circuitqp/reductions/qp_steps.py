@@ -29,15 +29,68 @@ def dominance_margin(H: sp.spmatrix) -> np.ndarray:
     return d - off
 
 
+def _peel_triangular(A: sp.csr_matrix) -> bool:
+    """True when the rows of A are structurally and numerically independent because a row/column permutation
+    makes a q x q submatrix triangular with nonzero diagonal: repeatedly take a column with exactly one nonzero
+    among the remaining rows and remove that row (O(nnz)). False means "not shown", not "dependent"."""
+    q = A.shape[0]
+    if q == 0:
+        return True
+    C = sp.csc_matrix(A)
+    R = sp.csr_matrix(A)
+    alive = np.ones(q, bool)
+    count = np.diff(C.indptr).astype(np.int64)        # nonzeros per column among alive rows
+    stack = list(np.flatnonzero(count == 1))
+    removed = 0
+    while stack:
+        j = stack.pop()
+        if count[j] != 1:
+            continue
+        rows = C.indices[C.indptr[j]:C.indptr[j + 1]]
+        live = rows[alive[rows]]
+        if live.size != 1:
+            continue
+        i = int(live[0])
+        alive[i] = False
+        removed += 1
+        cols = R.indices[R.indptr[i]:R.indptr[i + 1]]
+        count[cols] -= 1
+        stack.extend(int(c) for c in cols if count[c] == 1)
+    return removed == q
+
+
 def independent_rows(A: sp.csr_matrix, b: np.ndarray, tol: float = 1e-10) -> np.ndarray:
-    """Indices of a maximal set of linearly independent rows of A (pivoted QR on A'); raises InfeasibleError
-    when a dependent row is inconsistent with the others. Redundant equality rows would make the array's
-    negative-resistor loops singular, so they are dropped (the optimum is unchanged)."""
+    """Indices of a maximal set of linearly independent rows of A (q, n); raises InfeasibleError when a dependent
+    row is inconsistent with the others. Redundant equality rows would make the array's negative-resistor loops
+    singular, so they are dropped (the optimum is unchanged).
+
+    Sparse first: a triangular structure (e.g. MPC dynamics rows, each with its own next-state column) proves
+    full row rank in O(nnz). Otherwise pivoted dense QR on A' for q <= DENSE_LIMIT, and for larger q a sparse LU
+    of the Gram matrix A A' whose pivots must all be non-negligible (RangeError names the first dependent-looking
+    row when they are not: remove redundant equality rows)."""
     q = A.shape[0]
     if q == 0:
         return np.arange(0)
-    if q > DENSE_LIMIT:
+    A = sp.csr_matrix(A)
+    if _peel_triangular(A):
         return np.arange(q)
+    if q > DENSE_LIMIT:
+        G = sp.csc_matrix(A @ A.T)
+        scale = max(float(np.abs(G.diagonal()).max(initial=0.0)), 1e-300)
+        try:
+            lu = spla.splu(G, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+            d = np.abs(lu.U.diagonal())
+            k = int(np.argmin(d)) if d.size else 0
+            ok = d.size and d[k] > tol * scale
+        except RuntimeError:
+            ok, k, lu = False, 0, None
+        if ok:
+            return np.arange(q)
+        row = int(lu.perm_c[k]) if lu is not None else -1
+        raise RangeError(f"A_eq ({q} rows) looks rank deficient (row {row} nearly dependent on the others); the "
+                         f"dense rank test that drops redundant rows is limited to {DENSE_LIMIT} rows: remove "
+                         f"redundant equality rows")
     Ad = A.toarray()
     _, R, piv = sla.qr(Ad.T, mode="economic", pivoting=True)
     d = np.abs(np.diag(R))

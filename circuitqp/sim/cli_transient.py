@@ -63,7 +63,8 @@ def build_from_qp(path: str, args):
     if real == "opamp":
         kw = dict(part=args.part, nic_port=args.nic_port,
                   nic_comp=ref.get("nic_comp", 0.0) if args.nic_comp is None else args.nic_comp,
-                  nic_ratio=ref.get("nic_ratio", 0.1), nic_r2=ref.get("nic_r2", 10e3))
+                  nic_ratio=ref.get("nic_ratio", 0.1), nic_r2=ref.get("nic_r2", 10e3),
+                  nic_margin=ref.get("nic_margin", 0.0), nic_min_headroom=ref.get("nic_min_headroom", 0.05))
     par = Parasitics(c_variable=_pick(args.c_variable, ref.get("c_variable", 0.0)),
                      c_row=_pick(args.c_row, ref.get("c_row", 0.0)),
                      c_nic=_pick(args.c_nic, ref.get("c_nic", 0.0)))

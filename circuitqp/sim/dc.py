@@ -6,26 +6,40 @@ currents, v = v0 + Z i (Z from sparse solves), and an ideal diode requires
 
     i >= 0,   w = -v >= 0,   i * w = 0,
 
-a linear complementarity problem  w = q + M i  with q = -v0, M = -Z, solved by Lemke's complementary pivoting.
-Ray termination means no consistent diode state exists (for a QP array: the QP is infeasible). The diode
-states found are then used for one final exact linear solve. No QP solver is involved.
+a linear complementarity problem  w = q + M i  with q = -v0, M = -Z. Two methods, neither a QP solver:
+
+* ``lemke`` (small diode counts, default up to ``LEMKE_LIMIT`` diodes): Lemke's complementary pivoting on the
+  dense port matrix Z (#diodes^2 memory). Ray termination means no consistent diode state exists (for a QP
+  array: the QP is infeasible).
+* ``active_set`` (large diode counts): block principal pivoting (Judice & Pires) on the diode states directly in
+  the sparse MNA: each iteration solves the MNA with on-diodes as 0-V branches and off-diodes open (one sparse LU),
+  then flips every diode that violates its law (off with v > 0, on with i < 0) while the number of violations
+  falls, and one diode at a time (Murty's least-index rule, finite for P-matrix LCPs) when it stalls. Memory and
+  time scale with the MNA's nonzeros. It falls back to Lemke on cycling or a singular state when the diode count
+  allows, else raises SimulationError.
+
+The diode states found are used for one final exact linear solve and checked (i >= 0 on, v <= 0 off: the
+active-set method to ACTIVE_SET_TOL = 1e-9 of the diode's local voltage scale and the circuit's current scale,
+both methods to 1e-7 relative at the end). No QP solver is involved.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from circuitqp.errors import InfeasibleError, NetlistError, SimulationError, SingularCircuitError
+from circuitqp.errors import InfeasibleError, InputError, NetlistError, SimulationError, SingularCircuitError
 from circuitqp.netlist.ir import GROUND, Netlist
 
 
 @dataclass
 class DCResult:
     """DC operating point. ``voltages`` node -> V (ground included as 0); ``currents`` V/E/L/D name -> A
-    (V sources: current into the + terminal through the source); ``diode_on`` D name -> bool."""
+    (V sources: current into the + terminal through the source); ``diode_on`` D name -> bool; ``pivots``: Lemke
+    pivots, or the active-set method's sparse linear solves."""
 
     voltages: dict
     currents: dict
@@ -51,43 +65,39 @@ class _MNA:
         branch = [c for c in nl.components if c.kind in ("V", "E", "L")]
         self.bidx = {c.name: nn + k for k, c in enumerate(branch)}
         self.N = nn + len(branch)
-        rows, cols, vals = [], [], []
         u = np.zeros(self.N)
-
-        def put(i, j, v):
-            if i is not None and j is not None:
-                rows.append(i)
-                cols.append(j)
-                vals.append(v)
-
-        ix = self._ix
+        ix = {**self.idx, GROUND: -1}          # node -> MNA row, ground -1 (stamps on it are dropped)
+        # element terminals and values gathered per kind, stamped vectorized (O(components))
+        r_ab, r_g, g_n, g_v, b_pm, b_j, e_c, e_v = [], [], [], [], [], [], [], []
+        r_ci, g_ci, b_ci, e_ci = [], [], [], []     # component positions: stamps are summed in netlist order
         self.diodes = []
-        for c in nl.components:
+        for ci, c in enumerate(nl.components):
             k = c.kind
             if k == "R":
-                a, b = ix(c.nodes[0]), ix(c.nodes[1])
-                g = 1.0 / c.value
-                put(a, a, g), put(b, b, g), put(a, b, -g), put(b, a, -g)
+                r_ab.append((ix[c.nodes[0]], ix[c.nodes[1]]))
+                r_g.append(1.0 / c.value)
+                r_ci.append(ci)
             elif k == "G":
-                p, m, cp, cm = (ix(n) for n in c.nodes)
-                g = c.value
-                put(p, cp, g), put(p, cm, -g), put(m, cp, -g), put(m, cm, g)
+                g_n.append(tuple(ix[n] for n in c.nodes))
+                g_v.append(c.value)
+                g_ci.append(ci)
             elif k in ("V", "E", "L"):
-                p, m = ix(c.nodes[0]), ix(c.nodes[1])
                 j = self.bidx[c.name]
-                put(p, j, 1.0), put(m, j, -1.0)
-                put(j, p, 1.0), put(j, m, -1.0)
+                b_pm.append((ix[c.nodes[0]], ix[c.nodes[1]]))
+                b_j.append(j)
+                b_ci.append(ci)
                 if k == "V":
                     u[j] = (c.value or 0.0) * source_scale
                 elif k == "E":
-                    cp, cm = ix(c.nodes[2]), ix(c.nodes[3])
-                    put(j, cp, -c.value), put(j, cm, c.value)
+                    e_c.append((j, ix[c.nodes[2]], ix[c.nodes[3]]))
+                    e_v.append(c.value)
+                    e_ci.append(ci)
             elif k == "I":
-                p, m = ix(c.nodes[0]), ix(c.nodes[1])
+                p, m = ix[c.nodes[0]], ix[c.nodes[1]]
                 val = (c.value or 0.0) * source_scale
-                if p is not None:
+                if p >= 0:
                     u[p] -= val
-                if m is not None:
+                if m >= 0:
                     u[m] += val
             elif k == "C":
                 pass
@@ -95,17 +105,56 @@ class _MNA:
                 self.diodes.append(c)
             else:
                 raise NetlistError(f"{c.name}: element kind {k} not supported by the ideal DC solver")
+        rows, cols, vals, keys = [], [], [], []
+
+        def stamp(r, c_, v, ci, nslot, first=0):
+            """Entries of ``nslot`` stamp slots per element (slot-major arrays); key = element's netlist
+            position and slot, so the duplicate sums below add in the same order as a per-element loop."""
+            rows.append(np.asarray(r, np.int64).reshape(-1))
+            cols.append(np.asarray(c_, np.int64).reshape(-1))
+            vals.append(np.asarray(v, float).reshape(-1))
+            ci = np.asarray(ci, np.int64)
+            keys.append((ci[None, :] * 8 + first + np.arange(nslot)[:, None]).reshape(-1))
+
+        if r_ab:
+            ab = np.array(r_ab, np.int64).reshape(-1, 2)
+            g = np.array(r_g)
+            a, b = ab[:, 0], ab[:, 1]
+            stamp(np.r_[a, b, a, b], np.r_[a, b, b, a], np.r_[g, g, -g, -g], r_ci, 4)
+        if g_n:
+            nn4 = np.array(g_n, np.int64).reshape(-1, 4)
+            g = np.array(g_v)
+            p, m, cp, cm = nn4.T
+            stamp(np.r_[p, p, m, m], np.r_[cp, cm, cp, cm], np.r_[g, -g, -g, g], g_ci, 4)
+        if b_pm:
+            pm = np.array(b_pm, np.int64).reshape(-1, 2)
+            jj = np.array(b_j, np.int64)
+            one = np.ones(jj.size)
+            p, m = pm[:, 0], pm[:, 1]
+            stamp(np.r_[p, m, jj, jj], np.r_[jj, jj, p, m], np.r_[one, -one, one, -one], b_ci, 4)
+        if e_c:
+            ec = np.array(e_c, np.int64).reshape(-1, 3)
+            ev = np.array(e_v)
+            stamp(np.r_[ec[:, 0], ec[:, 0]], np.r_[ec[:, 1], ec[:, 2]], np.r_[-ev, ev], e_ci, 2, first=4)
+        rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+        vals = np.concatenate(vals) if vals else np.zeros(0)
+        if keys:
+            order = np.argsort(np.concatenate(keys), kind="stable")
+            rows, cols, vals = rows[order], cols[order], vals[order]
+        keep = (rows >= 0) & (cols >= 0)
+        rows, cols, vals = rows[keep], cols[keep], vals[keep]
         self.Y = sp.csc_matrix((vals, (rows, cols)), shape=(self.N, self.N))
         self.u = u
         nd = len(self.diodes)
-        B = np.zeros((self.N, nd))
+        br, bc, bv = [], [], []
         for k, d in enumerate(self.diodes):
-            a, c_ = ix(d.nodes[0]), ix(d.nodes[1])
-            if a is not None:
-                B[a, k] = -1.0   # current leaves the anode node into the diode
-            if c_ is not None:
-                B[c_, k] = 1.0
-        self.B = B
+            a, c_ = ix[d.nodes[0]], ix[d.nodes[1]]
+            if a >= 0:
+                br.append(a), bc.append(k), bv.append(-1.0)   # current leaves the anode node into the diode
+            if c_ >= 0:
+                br.append(c_), bc.append(k), bv.append(1.0)
+        self.B = sp.csc_matrix((bv, (br, bc)), shape=(self.N, nd))   # (N, nd) incidence of the diode ports
 
     def _ix(self, n):
         return None if n == GROUND else self.idx[n]
@@ -191,11 +240,26 @@ def lemke(M: np.ndarray, q: np.ndarray, max_pivots: int | None = None, tol: floa
     return np.maximum(z, 0.0), pivots
 
 
-def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True) -> DCResult:
+LEMKE_LIMIT = 300          # method="auto": Lemke up to this many diodes, the sparse active-set method above
+LEMKE_FALLBACK_LIMIT = 3000   # the active-set method falls back to Lemke (dense Z) up to this many diodes
+LEMKE_FALLBACK_ENTRIES = 25_000_000   # ... and while the dense (MNA size x diodes) port solve fits (~200 MB)
+BLOCK_BUDGET = 10             # active set: block steps allowed without a new fewest-violations record
+ACTIVE_SET_TOL = 1e-9         # active set: relative violation (of i >= 0, v <= 0) accepted as satisfied
+
+
+def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True, method: str = "auto",
+             initial_on=None, max_iter: int = 1000) -> DCResult:
     """Exact DC operating point of ``nl`` with every D treated as an ideal diode (SI units).
 
     ``source_scale`` multiplies every independent source (the operating point is then scaled exactly, since the
-    diode states of a piecewise-linear network are scale invariant)."""
+    diode states of a piecewise-linear network are scale invariant). ``method``: "lemke" (dense port matrix,
+    #diodes^2 memory), "active_set" (sparse, one MNA LU per iteration) or "auto" (Lemke up to LEMKE_LIMIT
+    diodes). ``initial_on``: starting diode states for the active-set method (dict D name -> bool, or a bool
+    array in netlist order), e.g. a previous operating point of a similar circuit; ``max_iter`` bounds its
+    iterations. Raises InfeasibleError when no consistent diode state exists (Lemke's ray), SimulationError
+    when the active-set method does not converge and the circuit is too large for Lemke."""
+    if method not in ("auto", "lemke", "active_set"):
+        raise InputError(f"solve_dc method {method!r}: use 'auto', 'lemke' or 'active_set'")
     if check:
         nl.check()
     m = _MNA(nl, source_scale)
@@ -204,27 +268,21 @@ def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True) -> DCRe
     nd = len(m.diodes)
     pivots = 0
     if nd:
-        YiB = lu.solve(m.B)
-        Z = m.B.T @ YiB           # v = v0 + Z i ; v = V(anode) - V(cathode) = -B^T x
-        v0 = -(m.B.T @ x0)
-        Z = -Z
-        i_d, pivots = lemke(-Z, -v0)
-        on = i_d > 0
-        # final exact solve with the found states: on-diodes are 0-V sources, off-diodes open
-        try:
-            x = _solve_with_states(m, on)
-            cur = _diode_currents(m, x, on)
-        except SingularCircuitError:   # degenerate vertex (dependent active rows): keep the Lemke point
-            x = x0 + YiB @ i_d
-            cur = i_d
-        # verify; on a degenerate vertex tiny negative currents can appear: fall back to the Lemke currents
-        v = -(m.B.T @ x[:m.N])
-        vscale = max(1.0, float(np.abs(x[:len(m.nodes)]).max(initial=0.0)))
-        iscale = max(1e-12, float(np.abs(cur).max(initial=0.0)))
-        if np.any(v[~on] > 1e-7 * vscale) or np.any(cur[on] < -1e-7 * iscale):
-            xl = x0 + YiB @ i_d
-            x = np.concatenate([xl, np.zeros(0)])
-            cur = i_d
+        use_lemke = method == "lemke" or (method == "auto" and nd <= LEMKE_LIMIT)
+        res = None
+        if not use_lemke:
+            res = _active_set(m, x0, _initial_states(m, initial_on), max_iter)
+            if res is None:
+                if nd > LEMKE_FALLBACK_LIMIT or nd * m.N > LEMKE_FALLBACK_ENTRIES:
+                    raise SimulationError(f"ideal DC: the active-set method found no consistent state of the {nd} "
+                                          f"diodes in {max_iter} iterations (cycling or singular states); too many "
+                                          f"diodes for the Lemke fallback (limit {LEMKE_FALLBACK_LIMIT} diodes, "
+                                          f"{LEMKE_FALLBACK_ENTRIES:.3g} port-solve entries)")
+                use_lemke = True
+        if use_lemke:
+            x, cur, on, pivots = _lemke_dc(m, lu, x0)
+        else:
+            x, cur, on, pivots = res
     else:
         on = np.zeros(0, bool)
         x = x0
@@ -239,12 +297,231 @@ def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True) -> DCRe
                     diode_on={d.name: bool(on[k]) for k, d in enumerate(m.diodes)}, pivots=pivots, x=x[:m.N])
 
 
+def _initial_states(m: _MNA, initial_on) -> np.ndarray:
+    nd = len(m.diodes)
+    if initial_on is None:
+        return np.zeros(nd, bool)
+    if isinstance(initial_on, dict):
+        return np.array([bool(initial_on.get(d.name, False)) for d in m.diodes], bool)
+    on = np.asarray(initial_on, bool).reshape(-1)
+    if on.size != nd:
+        raise InputError(f"initial_on: {on.size} states for {nd} diodes")
+    return on
+
+
+def _lemke_dc(m: _MNA, lu, x0: np.ndarray):
+    """Lemke on the dense port matrix, then the exact solve with the found states: (x, currents, on, pivots)."""
+    Bd = m.B.toarray()
+    YiB = lu.solve(Bd)
+    Z = -(Bd.T @ YiB)         # v = v0 + Z i ; v = V(anode) - V(cathode) = -B^T x
+    v0 = -(Bd.T @ x0)
+    i_d, pivots = lemke(-Z, -v0)
+    on = i_d > 0
+    # final exact solve with the found states: on-diodes are 0-V sources, off-diodes open
+    try:
+        x = _solve_with_states(m, on)
+        cur = _diode_currents(m, x, on)
+    except SingularCircuitError:   # degenerate vertex (dependent active rows): keep the Lemke point
+        x = x0 + YiB @ i_d
+        cur = i_d
+    # verify; on a degenerate vertex tiny negative currents can appear: fall back to the Lemke currents
+    v = -(m.B.T @ x[:m.N])
+    vscale = max(1.0, float(np.abs(x[:len(m.nodes)]).max(initial=0.0)))
+    iscale = max(1e-12, float(np.abs(cur).max(initial=0.0)))
+    if np.any(v[~on] > 1e-7 * vscale) or np.any(cur[on] < -1e-7 * iscale):
+        x = x0 + YiB @ i_d
+        cur = i_d
+    return x, cur, on, pivots
+
+
+def _active_set(m: _MNA, x0: np.ndarray, on: np.ndarray, max_iter: int):
+    """Block principal pivoting on the diode states in the sparse MNA (module docstring).
+
+    Every diode violating its law is flipped while the number of violations falls (Judice-Pires; BLOCK_BUDGET
+    extra block steps are allowed without a new record, then the most violated diode alone is flipped); a block
+    whose state is singular (dependent conducting rows) is halved, most violated diodes first; a repeated state
+    switches to Murty's least-index single flips. States are solved by :class:`_StateSolver` (few LUs); the final
+    state is re-solved with its own LU and re-checked. Returns (x (N,), currents (nd,), on, state solves) at a
+    state satisfying i >= 0 (on) and v <= 0 (off) to ACTIVE_SET_TOL, or None when it cycles, meets only singular
+    states, or exceeds ``max_iter`` state solves."""
+    nd = len(m.diodes)
+    nn = len(m.nodes)
+    vs = max(float(np.abs(x0[:nn]).max(initial=0.0)), float(np.abs(m.u).max(initial=0.0)), 1e-300)
+    gs = max(float(np.abs(m.Y.data).max(initial=0.0)), 1e-300)
+    # flip / acceptance thresholds: violations below ACTIVE_SET_TOL are rounding-level and accepted. The current
+    # test uses the circuit's current scale; the voltage test is local: an off diode's v is its row's constraint
+    # violation over the row's conductance sum, so it is compared with the voltages at its own terminals (rhs and
+    # star average), floored at 1e-3 of the circuit's voltage scale
+    Bt = sp.csr_matrix(abs(m.B.T))
+    ti = ACTIVE_SET_TOL * vs * gs
+    best, budget, murty = nd + 1, BLOCK_BUDGET, False
+    seen = set()
+    ss = _StateSolver(m)
+    try:
+        x, cur = ss.exact(on)
+    except SingularCircuitError:
+        on = np.zeros(nd, bool)
+        x, cur = ss.exact(on)
+    exact = True
+    solves = 1
+    while solves <= max_iter:
+        v = -(m.B.T @ x)
+        tv = ACTIVE_SET_TOL * np.maximum(Bt.multiply(np.abs(x)[None, :]).max(axis=1).toarray().reshape(-1),
+                                         1e-3 * vs)
+        viol = np.where(on, -cur / ti, v / tv)
+        bad = np.flatnonzero((~on & (v > tv)) | (on & (cur < -ti)))
+        if bad.size == 0:
+            if not exact:          # bordered solve: confirm with the state's own factorization
+                x, cur = ss.exact(on)
+                exact = True
+                solves += 1
+                continue
+            vscale = max(1.0, float(np.abs(x[:nn]).max(initial=0.0)))
+            iscale = max(1e-12, float(np.abs(cur).max(initial=0.0)))
+            if np.any(v[~on] > 1e-7 * vscale) or np.any(cur[on] < -1e-7 * iscale):   # pragma: no cover
+                return None
+            cur = np.where(on, np.maximum(cur, 0.0), 0.0)
+            return x, cur, on, solves
+        key = np.packbits(on).tobytes()
+        if key in seen:
+            murty = True           # a repeated state: cycling -> least-index single flips from here
+        seen.add(key)
+        order = bad[np.argsort(-viol[bad], kind="stable")]   # most violated first
+        if murty:
+            order = bad[::-1]                          # largest index first
+            block = 1
+        elif bad.size < best:
+            best, budget = bad.size, BLOCK_BUDGET
+            block = bad.size
+        elif budget > 0:
+            budget -= 1
+            block = bad.size
+        else:
+            block = 1                                  # stalled: the most violated diode alone
+        # try the block; halve it on a singular state; single flips try the next candidate
+        start = 0
+        while True:
+            if solves > max_iter or start >= order.size:
+                return None
+            flip = order[start:start + block] if block == 1 else order[:block]
+            trial = on.copy()
+            trial[flip] = ~trial[flip]
+            solves += 1
+            try:
+                x, cur = ss.solve(trial)
+            except SingularCircuitError:
+                if block > 1:
+                    block //= 2
+                else:
+                    start += 1
+                continue
+            on = trial
+            exact = ss.base is not None and np.array_equal(ss.base, on)
+            break
+    return None
+
+
+class _StateSolver:
+    """Solves of the MNA for successive diode states with few LUs: a base state is factored once and a state
+    that differs from it in p diodes is solved through the bordered system [[K, C1], [C2', 0]] (p extra solves
+    with the base LU, cached per diode, and a dense p x p Schur complement). A diode switched on adds its port
+    (current column -B_k, constraint B_k' x = 0); one switched off adds i_k = 0 (its voltage becomes free). The
+    base is refactored when p exceeds ``max_border``. ``exact(on)`` always factors."""
+
+    def __init__(self, m: _MNA, max_border: int = 64):
+        self.m, self.max_border = m, max_border
+        self.base = None
+
+    def _factor(self, on):
+        m = self.m
+        k_on = np.flatnonzero(on)
+        if k_on.size:
+            Bon = m.B[:, k_on]
+            K = sp.bmat([[m.Y, -Bon], [Bon.T, None]], format="csc")
+        else:
+            K = sp.csc_matrix(m.Y)
+        lu = m.factor(K)
+        self.base = on.copy()
+        self.lu = lu
+        self.size = K.shape[0]
+        self.pos = np.full(on.size, -1)
+        self.pos[k_on] = m.N + np.arange(k_on.size)
+        self.x0 = lu.solve(np.concatenate([m.u, np.zeros(k_on.size)]))
+        self.cache = {}
+        return self.x0
+
+    def _split(self, x, on):
+        m = self.m
+        cur = np.zeros(on.size)
+        k = np.flatnonzero(on & self.base)
+        cur[k] = x[self.pos[k]]
+        return x[:m.N], cur
+
+    def exact(self, on):
+        x = self._factor(on)
+        return self._split(x, on)
+
+    def solve(self, on):
+        if self.base is None:
+            return self.exact(on)
+        ch = np.flatnonzero(on != self.base)
+        if ch.size == 0:
+            return self._split(self.x0, on)
+        if ch.size > self.max_border:
+            return self.exact(on)
+        m = self.m
+        cols = []
+        rows = []
+        for k in ch:
+            if k not in self.cache:
+                if on[k]:        # newly on: current column -B_k, constraint B_k' x = 0
+                    c1 = np.zeros(self.size)
+                    c1[:m.N] = -m.B[:, k].toarray().reshape(-1)
+                    self.cache[k] = (self.lu.solve(c1), ("on", k))
+                else:            # newly off: i_k = 0, its voltage row gets a free unknown
+                    e = np.zeros(self.size)
+                    e[self.pos[k]] = 1.0
+                    self.cache[k] = (self.lu.solve(e), ("off", k))
+            cols.append(self.cache[k][0])
+            rows.append(k)
+        X = np.column_stack(cols)                          # K^-1 C1
+        # C2 (size, p): B_k for a newly-on diode (B_k' x = 0), e_pos for a newly-off one (i_k = 0)
+        r_i, c_i, v_i = [], [], []
+        Bc = sp.csc_matrix(m.B[:, ch])
+        for r, k in enumerate(ch):
+            if on[k]:
+                lo, hi = Bc.indptr[r], Bc.indptr[r + 1]
+                r_i.extend(Bc.indices[lo:hi]), c_i.extend([r] * (hi - lo)), v_i.extend(Bc.data[lo:hi])
+            else:
+                r_i.append(self.pos[k]), c_i.append(r), v_i.append(1.0)
+        C2t = sp.csr_matrix((v_i, (c_i, r_i)), shape=(ch.size, self.size))
+
+        def c2t(v):                                        # C2' v for a vector or the columns of a matrix
+            return C2t @ v
+
+        S = c2t(X)
+        try:
+            lu_s = sla.lu_factor(S)
+        except (ValueError, np.linalg.LinAlgError):
+            raise SingularCircuitError("singular diode state") from None
+        d = np.abs(np.diag(lu_s[0]))
+        if d.min() <= 1e-12 * max(d.max(), 1e-300):
+            raise SingularCircuitError("singular diode state")
+        y = sla.lu_solve(lu_s, c2t(self.x0))
+        x = self.x0 - X @ y
+        xn, cur = self._split(x, on)
+        for r, k in enumerate(ch):
+            if on[k]:
+                cur[k] = y[r]                              # newly on: the border unknown is its current
+        return xn, cur
+
+
 def _solve_with_states(m: _MNA, on: np.ndarray) -> np.ndarray:
     """Solve the MNA with on-diodes as ideal shorts (extra branch unknowns)."""
     k_on = np.flatnonzero(on)
     if k_on.size == 0:
         return m.factor().solve(m.u)
-    Bon = sp.csc_matrix(m.B[:, k_on])
+    Bon = m.B[:, k_on]
     # unknown i_on: Y x - Bon i = u ; Bon^T x = 0  (v = -B^T x = 0)
     K = sp.bmat([[m.Y, -Bon], [Bon.T, None]], format="csc")
     rhs = np.concatenate([m.u, np.zeros(k_on.size)])

@@ -31,6 +31,18 @@ from circuitqp.devices.base import JacobianStamper, SetupContext, Stamper
 from circuitqp.errors import SimulationError, SingularCircuitError
 
 
+class HigherIndexError(SingularCircuitError):
+    """The circuit is a differential-algebraic system of index >= 2: some node voltages (``nets``) are fixed by
+    no conductance or capacitance of their own and act as algebraic multipliers of capacitive nets (``coupled``).
+    Not a floating node: the MNA matrices G + s C are regular, but the exact engine's index-1 split does not
+    apply (``transient(method="auto")`` falls back to BDF and the stability verdict to the (G, C) pencil)."""
+
+    def __init__(self, message, nets=(), coupled=()):
+        super().__init__(message)
+        self.nets = list(nets)
+        self.coupled = list(coupled)
+
+
 def _pattern(rows, cols, n):
     """CSR pattern (explicit zeros kept) and the map triplet -> data slot."""
     rows = np.asarray(rows, dtype=np.int64)
@@ -473,7 +485,9 @@ def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
             cols = [int(colsel[Nn[j]]) for j in range(Nn.size)]
             if n0:
                 cols = [int(colsel[D[np.argmax(np.abs(V0[:, j]))]]) for j in range(n0)] + cols
-            raise SingularCircuitError(_singular_msg(ckt, Mzz, cols))
+            Gyz = (U1.T @ (np.hstack([GDD @ V0, GDN]) if n0 else GDN)) if S1.size else np.zeros((0, nz))
+            ycols = [int(colsel[D[np.argmax(np.abs(V1[:, i]))]]) for i in range(S1.size)]
+            _raise_singular(ckt, Mzz, cols, Gyz, ycols)
         Z = sla.lu_solve((lu, pivs), np.hstack([Mzy, LzU, LzUd]), check_finite=False)
         Zy, Zw, Zd = Z[:, :r], Z[:, r:r + m], Z[:, r + m:]
     else:
@@ -683,7 +697,12 @@ def reduce_descriptor(ckt: Circuit, G: sp.csr_matrix, C: sp.csr_matrix, want_cur
             cols = [int(full_of_hat[Nn[j]]) for j in range(Nn.size)]
             if n0:
                 cols = [int(full_of_hat[D[np.argmax(np.abs(V0[:, j]))]]) for j in range(n0)] + cols
-            raise SingularCircuitError(_singular_msg(ckt, Mzz, cols))
+            Gyz = None
+            if r and nz <= 4000:
+                GyN_ = U1.T @ _dense(GhD[:, Nn]) if Nn.size else np.zeros((r, 0))
+                Gyz = np.hstack([U1.T @ _dense(GhD[:, D]) @ V0, GyN_]) if n0 else GyN_
+            ycols = [int(full_of_hat[D[np.argmax(np.abs(V1[:, i]))]]) for i in range(r)]
+            _raise_singular(ckt, Mzz, cols, Gyz, ycols)
         Z = _solve(lu, np.hstack([Mzy, LzU, LzUd]))
         Zy, Zw, Zd = Z[:, :r], Z[:, r:r + m], Z[:, r + m:]
     else:
@@ -761,3 +780,30 @@ def _singular_msg(ckt, M, cols) -> str:
     names = ckt.null_names(M, cols)
     return ("singular circuit matrix: floating node or a node connected only through capacitors/current sources"
             f" with no defined voltage; involved: {', '.join(names) or '?'}")
+
+
+def _raise_singular(ckt, Mzz, cols, Gyz, ycols, top: int = 8):
+    """Raise for a singular algebraic block: HigherIndexError when its null vectors drive the dynamic equations
+    (the algebraic unknowns are multipliers of capacitive nets: index 2), SingularCircuitError otherwise."""
+    Md = _dense(Mzz)
+    if Gyz is not None and Gyz.size and 0 < Md.shape[0] <= 4000:
+        _, sv, Vt = np.linalg.svd(Md)
+        null = sv <= 1e-11 * max(sv.max(initial=0.0), 1e-300)
+        if null.any():
+            Vn = Vt[null].T                                       # (nz, k) null space of the algebraic block
+            T = Gyz @ Vn                                          # its effect on the dynamic equations
+            scale = np.abs(Gyz).max(initial=0.0)
+            if scale > 0 and np.abs(T).max() > 1e-9 * scale:
+                wz = np.abs(Vn).max(axis=1)
+                nets = [ckt.names[cols[j]] for j in np.argsort(-wz)[:top] if wz[j] > 0.05 * wz.max()]
+                wy = np.abs(T).max(axis=1)
+                coupled = [ckt.names[ycols[i]] for i in np.argsort(-wy)[:top] if wy[i] > 0.05 * wy.max()]
+                raise HigherIndexError(
+                    "index-2 circuit (not a floating node): the voltages of " + ", ".join(nets)
+                    + " are fixed by no conductance or capacitance of their own (the conductances at these nets "
+                    "cancel exactly, e.g. an ideal negative resistor against its row's resistors) and act as "
+                    "algebraic multipliers of the capacitive nets " + ", ".join(coupled)
+                    + "; the exact piecewise-linear engine needs index 1: add capacitance on these nets "
+                    "(Parasitics(c_row=...)), use the opamp realization, or integrate with method='bdf'",
+                    nets=nets, coupled=coupled)
+    raise SingularCircuitError(_singular_msg(ckt, Mzz, cols))

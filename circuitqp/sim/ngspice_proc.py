@@ -102,14 +102,15 @@ class NgspiceWorker:
                     pass
             self._kill()
 
-    def run_deck(self, text: str, timeout: float = 30.0) -> dict:
-        """Run a SPICE deck in the worker; the worker is killed when ngspice exceeds ``timeout`` seconds."""
+    def run_deck(self, text: str, timeout: float = 30.0, inner_timeout: float | None = None) -> dict:
+        """Run a SPICE deck in the worker; the worker is killed when ngspice exceeds ``timeout`` seconds.
+        ``inner_timeout`` (default ``timeout``) is the in-worker halt attempt; a larger one exercises the kill."""
         with self._lock:
             if not self._alive():
                 self._kill()
                 self._start()
             try:
-                self._conn.send((text, float(timeout)))
+                self._conn.send((text, float(timeout if inner_timeout is None else inner_timeout)))
                 ready = self._conn.poll(float(timeout) + _GRACE_S)
             except OSError as exc:
                 self._kill()

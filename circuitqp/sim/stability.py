@@ -1,7 +1,8 @@
 """Small-signal stability: linearize at the operating point, compute the finite generalized eigenvalues of the
 pencil (G, C) for the active diode set (the eigenvalues of the reduced y' = A y, see circuitqp.sim.mna), and name
 the dominant unstable mode and the nets that take part most (largest components of its eigenvector, mapped to
-node voltages).
+node voltages). Circuits of index >= 2 (``HigherIndexError`` from the reduction) are analysed on the pencil
+itself: the finite generalized eigenvalues of -G v = s C v (dense QZ).
 """
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from circuitqp.errors import UnstableCircuitError
-from circuitqp.sim.mna import Circuit, reduce_descriptor
+from circuitqp.sim.mna import Circuit, HigherIndexError, reduce_descriptor
 
 
 @dataclass
@@ -73,8 +74,11 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
             x_op = operating_point(ckt)
         _, J = ckt.nonlinear(x_op)
         G = G + J
-    red = reduce_descriptor(ckt, G, ckt.C)
     st = {d.name: int(d.state) for d in ckt.pl}
+    try:
+        red = reduce_descriptor(ckt, G, ckt.C)
+    except HigherIndexError:
+        return _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol)
     if red.r == 0:
         return Verdict(True, np.zeros(0, complex), [], st, 0, 0.0)
     lam, V = np.linalg.eig(red.A)
@@ -94,6 +98,41 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
         modes.append(_mode(lam[k], vn, names[:nn], unstable[k], top))
         seen += 1
     return Verdict(not unstable.any(), lam, modes, st, red.r, thr)
+
+
+def _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, max_unknowns: int = 3000) -> Verdict:
+    """Verdict from the finite generalized eigenvalues of -G v = s C v (any index; dense, N <= max_unknowns)."""
+    import scipy.linalg as sla
+    from circuitqp.errors import SimulationError
+    if ckt.N > max_unknowns:
+        raise SimulationError(f"stability of an index-2 circuit with {ckt.N} unknowns: the dense pencil "
+                              f"eigenproblem is limited to {max_unknowns}")
+    Gd = G.toarray() if hasattr(G, "toarray") else np.asarray(G)
+    Cd = ckt.C.toarray()
+    (alpha, beta), V = sla.eig(-Gd, Cd, homogeneous_eigvals=True)
+    fin = np.abs(beta) > 1e-12 * np.maximum(np.abs(alpha), 1e-300)
+    cs = np.abs(Cd).max(initial=0.0)
+    gs = np.abs(Gd).max(initial=0.0)
+    # |s| beyond 1e10 times the largest G/C ratio is the rounding image of an infinite eigenvalue
+    fin &= np.abs(alpha) < 1e10 * (gs / max(cs, 1e-300)) * np.abs(beta)
+    lam = alpha[fin] / beta[fin]
+    V = V[:, fin]
+    if lam.size == 0:
+        return Verdict(True, np.zeros(0, complex), [], st, 0, 0.0)
+    order = np.argsort(-lam.real)
+    lam, V = lam[order], V[:, order]
+    thr = max(rel_tol * np.abs(lam).max(), abs_tol)
+    unstable = lam.real > thr
+    names, nn = ckt.names, ckt.n_nets
+    modes, seen = [], 0
+    for k in range(lam.size):
+        if lam[k].imag < 0 and np.any(np.isclose(lam[:k], np.conj(lam[k]))):
+            continue
+        if seen >= max_modes and not unstable[k]:
+            break
+        modes.append(_mode(lam[k], V[:nn, k], names[:nn], unstable[k], top))
+        seen += 1
+    return Verdict(not unstable.any(), lam, modes, st, int(lam.size), thr)
 
 
 def analyze_sets(ckt: Circuit, state_sets, **kw) -> list:

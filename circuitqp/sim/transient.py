@@ -16,6 +16,10 @@ BDF engine (``method="bdf"``; any devices)
     devices' analytic Jacobians, step control on the local truncation error, steps capped at the output step;
     piecewise-linear devices switch when their switching function changes sign (the step is cut back to the
     crossing).
+Index 2
+    A circuit whose exact reduction raises ``HigherIndexError`` (node voltages that are algebraic multipliers of
+    capacitive nets, e.g. the ideal array with capacitance on the variable nets only) is integrated by the BDF
+    engine when ``method="auto"`` (``counters["fallback"]`` says so); ``method="exact"`` re-raises.
 Operating point
     Ideal diodes: linear complementarity on the diode ports (Lemke); smooth devices: Newton with junction
     limiting, then gmin stepping, then source stepping.
@@ -32,7 +36,7 @@ import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
 from circuitqp.errors import InputError, SimulationError, SingularCircuitError
-from circuitqp.sim.mna import Circuit
+from circuitqp.sim.mna import Circuit, HigherIndexError
 from circuitqp.sim.result import TransientResult
 
 V_LIMIT = 1e4   # |V| beyond which a run is declared divergent (V)
@@ -126,13 +130,28 @@ def _scales(ckt: Circuit, x: np.ndarray):
 
 
 def _event_rows(ckt: Circuit) -> sp.csr_matrix:
+    """Switching functions of the piecewise-linear devices in their present states, (n_pl, N) CSR; cached per
+    state tuple on the circuit (a device's switching function depends on its state only)."""
+    cache = ckt.__dict__.setdefault("_event_rows_cache", {})
+    key = ckt.states()
+    hit = cache.get(key)
+    if hit is not None:
+        return hit
+    dev = ckt.__dict__.setdefault("_event_dev_cache", {})
     rows, cols, vals = [], [], []
     for k, d in enumerate(ckt.pl):
-        idx, coef = d.event()
+        ic = dev.get((k, key[k]))
+        if ic is None:
+            ic = dev[(k, key[k])] = d.event()
+        idx, coef = ic
         rows += [k] * len(idx)
         cols += list(idx)
         vals += list(coef)
-    return sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
+    out = sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
+    if len(cache) > 4096:
+        cache.clear()
+    cache[key] = out
+    return out
 
 
 def _event_tols(ckt: Circuit, vs: float, is_: float) -> np.ndarray:
@@ -339,16 +358,19 @@ def _exp(z):
     return np.where(z < -600.0, 0.0, np.exp(np.maximum(z, -600.0)))
 
 
-def _phi(lam: np.ndarray, mu: complex, p: int, tau: np.ndarray) -> np.ndarray:
-    """Phi_p(lambda, mu, tau) = int_0^tau exp(lambda (tau - s)) s^p exp(mu s) ds, shape (r, T)."""
+def _phi(lam: np.ndarray, mu: complex, p: int, tau: np.ndarray, el: np.ndarray | None = None) -> np.ndarray:
+    """Phi_p(lambda, mu, tau) = int_0^tau exp(lambda (tau - s)) s^p exp(mu s) ds, shape (r, T).
+
+    ``el``: exp(lambda tau) (r, T) when the caller has it already."""
     lam = lam[:, None]
     tau = np.asarray(tau, float)[None, :]
     d = mu - lam
     z = d * tau
     small = np.abs(z) < 0.5
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-        el = _exp(lam * tau)
-        em = _exp(mu * tau)
+        if el is None:
+            el = _exp(lam * tau)
+        em = _exp(mu * tau) if mu != 0 else np.ones(tau.shape)
         if p == 0:
             big = (em - el) / d
         else:
@@ -434,11 +456,12 @@ class _Model:
         if not self.modal:
             return self._state_expm(xi0, forcing, tau)
         with np.errstate(over="ignore", invalid="ignore", under="ignore"):
-            X = _exp(self.lam[:, None] * tau[None, :]) * xi0[:, None]
+            el = _exp(self.lam[:, None] * tau[None, :])
+            X = el * xi0[:, None]
         with np.errstate(over="ignore", invalid="ignore"):
             for (p, mu), a in forcing.items():
                 if np.any(a != 0):
-                    X = X + np.asarray(a)[:, None] * _phi(self.lam, mu, p, tau)
+                    X = X + np.asarray(a)[:, None] * _phi(self.lam, mu, p, tau, el)
         return X
 
     def _state_expm(self, y0, forcing, tau):
@@ -479,6 +502,39 @@ class _Model:
     def g_at(self, Xi, W, Wd, Wdd):
         out = self.Ew @ W + self.Ed @ Wd + self.Edd @ Wdd
         return out + (self.EyV @ Xi).real if self.r else out
+
+
+class _Sources:
+    """Source waveforms of one segment, [(terms0, terms1, terms2) per source] as returned by ``Wave.terms``,
+    evaluated as (m, T) arrays of w, w', w'' at offsets tau (s) from the segment start: every term
+    c * tau^p * exp(mu tau) is a column of a shared basis, so one small matrix product replaces a Python loop
+    over sources."""
+
+    def __init__(self, seg):
+        self.seg = seg
+        keys = {}
+        for s_ in seg:
+            for order in range(3):
+                for c, p, mu in s_[order]:
+                    keys.setdefault((int(p), complex(mu)), len(keys))
+        self.keys = list(keys)
+        self.coef = [np.zeros((len(seg), len(keys)), complex) for _ in range(3)]
+        for j, s_ in enumerate(seg):
+            for order in range(3):
+                for c, p, mu in s_[order]:
+                    self.coef[order][j, keys[(int(p), complex(mu))]] += c
+
+    def __call__(self, tau):
+        tau = np.atleast_1d(np.asarray(tau, float))
+        m = len(self.seg)
+        if not self.keys:
+            z = np.zeros((m, tau.size))
+            return z, z, z
+        basis = np.empty((len(self.keys), tau.size), complex)
+        for k, (p, mu) in enumerate(self.keys):
+            b = tau ** p if p else np.ones(tau.size)
+            basis[k] = b * np.exp(mu * tau) if mu != 0 else b
+        return tuple((c @ basis).real for c in self.coef)
 
 
 def _eval_terms(terms, tau):
@@ -605,6 +661,8 @@ class ExactEngine:
         info = {"diverged": False, "t_end": tstop, "message": ""}
         hout = tstop / max(T - 1, 1)
         same_t_events = 0
+        unswitched = 0                        # consecutive located events after which no device switched
+        self._located = None
         last_event_t = -1.0
         bi = 0
         nodes_out = rows_out[ckt.is_node[rows_out]]
@@ -617,6 +675,7 @@ class ExactEngine:
             xi0 = m.xi_of(y0)
             seg = [(w.terms(t, tb, 0), w.terms(t, tb, 1), w.terms(t, tb, 2)) for w in ckt.waves]
             forcing = m.forcing([(s_[0], s_[1]) for s_ in seg])
+            seg = _Sources(seg)
             self.counters["segments"] += 1
             lo = np.searchsorted(t_out, t, side="right")
             hi = np.searchsorted(t_out, tb, side="right")
@@ -642,9 +701,7 @@ class ExactEngine:
                 csize = min(4 * csize, 8192)
                 tau = chunk - t
                 Xi = m.state(xi0, forcing, tau)
-                Wv = np.array([_eval_terms(s_[0], tau) for s_ in seg]).reshape(ckt.m, -1)
-                Wdv = np.array([_eval_terms(s_[1], tau) for s_ in seg]).reshape(ckt.m, -1)
-                Wddv = np.array([_eval_terms(s_[2], tau) for s_ in seg]).reshape(ckt.m, -1)
+                Wv, Wdv, Wddv = seg(tau)
                 self.counters["samples"] += tau.size
                 kbad = None
                 if ckt.pl:
@@ -698,7 +755,25 @@ class ExactEngine:
                 same_t_events = 0
             last_event_t = te
             t = te
+            before = ckt.states()
             m, x = self.consistent(t, x, tstop, tol)
+            if ckt.states() != before:
+                unswitched = 0
+                continue
+            unswitched += 1
+            if unswitched >= 3 and self._located is not None:
+                # a slow crossing: the located switching function is within tolerance at te (so the state set
+                # is consistent) but dips below -tol just after it, and the run would creep forward by rounding
+                # steps; take the switch the crossing calls for, unless the flipped set is inconsistent
+                ckt.pl[self._located].switch()
+                ckt.sync()
+                try:
+                    m, x = self.consistent(t, x, tstop, tol)
+                except SimulationError:
+                    ckt.set_states(before)
+                    m, x = self.consistent(t, x, tstop, tol)
+                self.counters["forced_switches"] = self.counters.get("forced_switches", 0) + 1
+                unswitched = 0
         while k_out < T:
             Y[:, k_out] = x[rows_out]
             k_out += 1
@@ -739,9 +814,7 @@ class ExactEngine:
     def _x_at_time(self, m, xi0, forcing, seg, t0, tt):
         tau = np.array([tt - t0])
         Xi = m.state(xi0, forcing, tau)
-        W = np.array([_eval_terms(s_[0], tau) for s_ in seg]).reshape(self.ckt.m, 1)
-        Wd = np.array([_eval_terms(s_[1], tau) for s_ in seg]).reshape(self.ckt.m, 1)
-        Wdd = np.array([_eval_terms(s_[2], tau) for s_ in seg]).reshape(self.ckt.m, 1)
+        W, Wd, Wdd = seg(tau)
         return m.x_at(Xi, W, Wd, Wdd)[:, 0]
 
     def _locate(self, m, xi0, forcing, seg, t0, ta, tb, tol):
@@ -749,20 +822,20 @@ class ExactEngine:
         def g_at(tt):
             tau = np.array([tt - t0])
             Xi = m.state(xi0, forcing, tau)
-            W = np.array([_eval_terms(s_[0], tau) for s_ in seg]).reshape(self.ckt.m, 1)
-            Wd = np.array([_eval_terms(s_[1], tau) for s_ in seg]).reshape(self.ckt.m, 1)
-            Wdd = np.array([_eval_terms(s_[2], tau) for s_ in seg]).reshape(self.ckt.m, 1)
+            W, Wd, Wdd = seg(tau)
             return m.g_at(Xi, W, Wd, Wdd)[:, 0]
         ga, gb = g_at(ta), g_at(tb)
         best, gbest = tb, gb
         # most violated first; a later candidate needs a root only if it is already violated at the best time
         cands = np.flatnonzero(gb < -tol)
         cands = cands[np.argsort(gb[cands] / tol[cands])]
+        self._located = int(cands[0]) if cands.size else None     # the device whose crossing sets the event
         for e in cands:
             if best < tb and gbest[e] >= -tol[e]:
                 continue
             level = 0.0 if ga[e] > 0 else 0.5 * (ga[e] - tol[e])
             if ga[e] - level <= 0:
+                self._located = int(e)
                 return ta
             try:
                 te = brentq(lambda s_: g_at(s_)[e] - level, ta, best, xtol=1e-15 * max(abs(tb), 1e-300),
@@ -771,6 +844,7 @@ class ExactEngine:
                 continue
             if te < best:
                 best, gbest = te, g_at(te)
+                self._located = int(e)
         return best
 
 
@@ -1022,7 +1096,8 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     if method not in ("auto", "exact", "bdf"):
         raise InputError(f"method {method!r}: use 'auto', 'exact' or 'bdf'")
     ckt = circuit or Circuit(netlist, diode=diode, tstep=step, tstop=stop)
-    if method == "auto":
+    auto = method == "auto"
+    if auto:
         method = "bdf" if ckt.nl else "exact"
     if method == "exact" and ckt.nl:
         raise InputError("method 'exact' needs ideal (piecewise-linear) devices only; this netlist has smooth "
@@ -1039,10 +1114,21 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     rows = np.arange(ckt.n_nets)
     vrows = [d.br for d in ckt.devices if type(d).__name__ == "VoltageSource"] if branches else []
     rows_out = np.concatenate([rows, np.array(vrows, int)]).astype(int)
+    fallback = ""
     if method == "exact":
         eng = ExactEngine(ckt)
-        Y, xend, info = eng.run(t_full, x0, rows_out, v_limit)
-    else:
+        s0 = ckt.states()
+        try:
+            Y, xend, info = eng.run(t_full, x0, rows_out, v_limit)
+        except HigherIndexError as exc:
+            if not auto:
+                raise
+            # index 2 (e.g. the ideal array with capacitance on the variable nets only): BDF integrates the
+            # full MNA, whose matrix C/h + G stays regular
+            fallback = f"index 2 (multipliers {', '.join(exc.nets[:4])}): integrated with BDF2"
+            method = "bdf"
+            ckt.set_states(s0)                  # the initial diode states
+    if method == "bdf":
         eng = BDFEngine(ckt)
         Y, xend, info = eng.integrate(t_full, x0, rows_out, v_limit)
     keep = t_full >= start - 1e-15 * stop
@@ -1053,6 +1139,8 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     br = {f"i({d.name.lower()})": Y[rows.size + k]
           for k, d in enumerate([d for d in ckt.devices if type(d).__name__ == "VoltageSource"])} if branches else {}
     counters = dict(eng.counters)
+    if fallback:
+        counters["fallback"] = fallback
     res = TransientResult(engine=f"native-{method}", time=t_res, nodes=nodes, branches=br,
                           message=info["message"], counters=counters,
                           final_states={d.name: int(d.state) for d in ckt.pl}, completed=not info["diverged"])
@@ -1210,9 +1298,7 @@ def _monte_carlo(netlist, variants, step, stop, diode, chunk, readout, eps, full
                 allt = np.concatenate([fine, outs])
                 tau = allt - ta
                 Xi = m.state(xi, forcing, tau)
-                W = np.array([_eval_terms(s_[0], tau) for s_ in seg]).reshape(ckt.m, -1)
-                Wd = np.array([_eval_terms(s_[1], tau) for s_ in seg]).reshape(ckt.m, -1)
-                Wdd = np.array([_eval_terms(s_[2], tau) for s_ in seg]).reshape(ckt.m, -1)
+                W, Wd, Wdd = _Sources(seg)(tau)
                 if ckt.pl and np.any(m.g_at(Xi, W, Wd, Wdd) < -tol[:, None]):
                     fine_ok = False
                     break

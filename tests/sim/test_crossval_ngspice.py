@@ -101,7 +101,9 @@ def test_mav_ideal_array_against_ngspice(mav_design, mav_reference):
 def test_mav_opamp_array_against_ngspice(mav_design, mav_reference):
     ref = REFERENCE
     par = Parasitics(c_variable=ref["c_variable"], c_row=ref["c_row"], c_nic=ref["c_nic"])
-    nl = from_rest(realize(mav_design.netlist, "opamp", nic_comp=ref["nic_comp"], parasitics=par))
+    nl = from_rest(realize(mav_design.netlist, "opamp", nic_comp=ref["nic_comp"], nic_margin=ref["nic_margin"],
+                           nic_min_headroom=ref["nic_min_headroom"], parasitics=par))
+    assert nl.meta["realization"]["nic_margin"]          # the reference strengthens the weak row's NIC
     nat, _ = agree(nl, 5e-7, 6e-4, tmax=5e-7)
     assert nat.stable
     x = nat.readout(nl.readout)[:, -1]
