@@ -23,7 +23,8 @@ from circuitqp.reductions.array_steps import rescale_rows
 @dataclass
 class ArrayConfig:
     """Physical limits: resistor range (ohm), rails (V, symmetric), headroom fraction kept below the rails,
-    smallest full-scale signal on a variable node (V), and the near-ideal diode model for SPICE."""
+    smallest full-scale signal on a variable node (V), the near-ideal diode model for SPICE, and ``off_guard`` (V):
+    the smallest reverse voltage kept on a non-conducting diode (see :func:`_guard_off_rows`; 0 disables)."""
 
     r_min: float = 100.0
     r_max: float = 10e6
@@ -32,8 +33,9 @@ class ArrayConfig:
     min_signal: float = 1e-3
     balance_iterations: int = 8
     nodeset: bool = True
-    diode_model: tuple = ("DQP", {"IS": 1e-12, "N": 1e-5})
-    spice_options: dict = field(default_factory=lambda: {"reltol": 1e-6, "abstol": 1e-12, "vntol": 1e-9,
+    off_guard: float = 1e-4
+    diode_model: tuple = ("DQP", {"IS": 1e-12, "N": 1e-7})
+    spice_options: dict = field(default_factory=lambda: {"reltol": 1e-3, "abstol": 1e-12, "vntol": 1e-9,
                                                          "itl1": 1000})
     spice_tran_options: dict = field(default_factory=lambda: {"reltol": 1e-9, "abstol": 1e-15, "vntol": 1e-12,
                                                               "gmin": 1e-15})
@@ -161,6 +163,12 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     readout = Readout(nodes, P / s, zmap.o)
     nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
                         vin_override=vin_final)
+    if config.off_guard > 0:
+        vin_guarded = _guard_off_rows(arr, nl, vin_final, best_on, config)
+        if vin_guarded is not None:
+            vin_final = vin_guarded
+            nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
+                                vin_override=vin_final)
     nl.options = dict(config.spice_options)
     nl.meta["tran_options"] = dict(config.spice_tran_options)
     nl.meta["comments"] = {"problem": qp.name, "variables": qp.n, "hessian": hessian,
@@ -183,6 +191,36 @@ def _scale_split_rows(arr: ArrayProblem) -> ArrayProblem:
         if kind == "split" and h.max() > 0:
             factor[i] = h[j] / h.max()
     return rescale_rows(arr, factor)
+
+
+def _guard_off_rows(arr: ArrayProblem, nl: Netlist, vin: np.ndarray, on: dict | None, cfg: ArrayConfig):
+    """Raise the inputs (V, shape (rows,)) of inequality rows whose diode does not conduct at the exact operating
+    point but sits within ``cfg.off_guard`` of 0 V (weakly active rows: zero multiplier), so each has a reverse
+    voltage of at least the guard, without passing the rail (with headroom). Returns the new inputs, or None when no
+    row needs it.
+
+    Loosening a row whose multiplier is zero keeps the KKT conditions at the same point, so the optimum is unchanged
+    exactly (the ideal circuit's x is the same). It matters for SPICE: at a degenerate vertex (more active rows than
+    the rank of the active constraint matrix, e.g. QPCBLEND: 87 active rows, rank 81) diodes at 0 V with zero
+    current make the multipliers (centre node voltages) non-unique, so the Newton Jacobian is singular up to the
+    diodes' tiny incremental resistances and ngspice's .op does not converge."""
+    from circuitqp.sim.dc import solve_dc
+    op = solve_dc(nl, check=False, initial_on=on)
+    target = cfg.v_rail * (1 - cfg.headroom)
+    out = np.array(vin, dtype=float, copy=True)
+    changed = False
+    for i in range(arr.rows):
+        name = f"DR{i}"
+        if arr.kind[i] != INEQ or op.diode_on.get(name, False):
+            continue
+        v = op.voltages[f"c{i}"] - op.voltages[f"m{i}"]     # reverse-biased: v <= 0
+        need = cfg.off_guard + v
+        if need > 0:
+            new = min(out[i] + need, max(out[i], target))
+            if new > out[i]:
+                out[i] = new
+                changed = True
+    return out if changed else None
 
 
 def _nodeset(nl: Netlist, diode: dict, initial_on: dict | None = None) -> dict:

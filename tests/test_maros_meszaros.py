@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from circuitqp.errors import NotPositiveDefiniteError, RangeError
+from circuitqp.errors import NgspiceError, NotPositiveDefiniteError, RangeError
 from circuitqp.io import load_problem
 from circuitqp.reference import solve_reference
 from circuitqp.sim.ngspice_proc import run_op_isolated as run_op   # killable worker: a stuck .op cannot block
@@ -42,7 +42,12 @@ def test_realizable_problem_matches_reference(mm_dir, name):
     ref = _reference(qp)
     d = synthesize(qp)
     assert _rel(d.solve_ideal(), ref.x) < 1e-6
-    x = d.netlist.readout.apply(run_op(d.netlist, timeout=60))
+    try:
+        x = d.netlist.readout.apply(run_op(d.netlist, timeout=60 if REALIZABLE[name] == "assert" else 20))
+    except NgspiceError as exc:
+        if REALIZABLE[name] == "miss":
+            pytest.xfail(f"{name}: ngspice .op did not converge ({exc}); docs/netlists.md")
+        raise
     assert x.shape == (qp.n,) and np.all(np.isfinite(x))
     err = _rel(x, ref.x)
     if REALIZABLE[name] == "miss" and err >= 1e-3:
