@@ -14,7 +14,7 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
     from circuitqp.control.qp_builder import mav_qp_example, saturation_qp_example
     from circuitqp.netlist.ir import atomic_write_many
     from circuitqp.reference import solve_reference
-    from circuitqp.sim import ngspice
+    from circuitqp.sim.ngspice_proc import run_op_isolated
     from circuitqp.synth import synthesize
 
     os.makedirs(out_dir, exist_ok=True)
@@ -28,7 +28,7 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
             design = synthesize(qp, hessian=method)
             t_syn = time.perf_counter() - t0
             x_ideal = design.solve_ideal()
-            x_ng = design.netlist.readout.apply(ngspice.run_op(design.netlist, timeout=30))
+            x_ng = design.netlist.readout.apply(run_op_isolated(design.netlist, timeout=30))
             scale = max(1.0, float(np.abs(ref.x).max()))
             e_i = float(np.abs(x_ideal - ref.x).max() / scale)
             e_n = float(np.abs(x_ng - ref.x).max() / scale)

@@ -176,7 +176,7 @@ class Circuit:
 
     # ------------------------------------------------------------------------------------------- PL states
     def states(self) -> tuple:
-        return tuple(int(d.state) for d in self.pl)
+        return tuple([int(d.state) for d in self.pl])
 
     def set_states(self, states) -> None:
         """Set piecewise-linear device states and restamp the devices whose stamped state differs."""
@@ -376,7 +376,9 @@ def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
         Ud = ckt._Ud = _dense(ckt.U)
     rc = _constraint_rows_dense(is_node, Gd, Cd)
     nodes = np.flatnonzero(is_node)
-    keep = np.setdiff1d(np.flatnonzero(~is_node), rc)
+    kmask = ~is_node                                   # branch unknowns that are not constraints (sorted)
+    kmask[rc] = False
+    keep = np.flatnonzero(kmask)
     nn, c = nodes.size, rc.size
     key = ("dense", rc.tobytes(), Gd[rc].tobytes())
     cache = ckt.__dict__.setdefault("_elim_cache", {})
@@ -536,15 +538,23 @@ def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
             want = set(want_currents)
         sel = np.array([k for k, rr in enumerate(rc) if rr in want], dtype=int)
         if sel.size:
+            # C_p x' + G_p x = U_p w on the pivot rows gives the branch currents; x' = Oy y' + Ow w' + Od w''
+            # with y' = A y + B w + Bd w'. Products are associated as (C_p Oy) A (c x N x r, then c x r x r)
+            # instead of C_p (Oy A) (N x r x r): same quantity, a fraction of the flops.
             Cp = Cd[prown]
             Gp = Gd[prown].copy()
             Gp[:, rc] = 0.0
             Up = Ud[prown]
+            Ox = np.hstack([Oy, Ow, Od])
+            CO = Cp @ Ox
+            COy, COw, COd = CO[:, :r], CO[:, r:r + m], CO[:, r + m:]
+            GO = Gp @ Ox
+            GOy, GOw, GOd = GO[:, :r], GO[:, r:r + m], GO[:, r + m:]
             if r:
-                dy_y, dy_w, dy_d = Oy @ A, Oy @ B, Oy @ Bd + Ow
+                cdy, cdw, cdd = COy @ A, COy @ B, COy @ Bd + COw
             else:
-                dy_y, dy_w, dy_d = np.zeros((N, 0)), np.zeros((N, m)), Ow
-            rhs = np.hstack([-(Cp @ dy_y) - Gp @ Oy, Up - Cp @ dy_w - Gp @ Ow, -(Cp @ dy_d) - Gp @ Od, -(Cp @ Od)])
+                cdy, cdw, cdd = np.zeros((c, 0)), np.zeros((c, m)), COw
+            rhs = np.hstack([-cdy - GOy, Up - cdw - GOw, -cdd - GOd, -COd])
             J = sla.lu_solve(Bp_lu, rhs)
             Oy[rc[sel]] = J[sel, :r]
             Ow[rc[sel]] = J[sel, r:r + m]

@@ -138,15 +138,17 @@ def _event_rows(ckt: Circuit) -> sp.csr_matrix:
     if hit is not None:
         return hit
     dev = ckt.__dict__.setdefault("_event_dev_cache", {})
-    rows, cols, vals = [], [], []
+    idxs, coefs = [], []
     for k, d in enumerate(ckt.pl):
         ic = dev.get((k, key[k]))
         if ic is None:
             ic = dev[(k, key[k])] = d.event()
-        idx, coef = ic
-        rows += [k] * len(idx)
-        cols += list(idx)
-        vals += list(coef)
+        idxs.append(ic[0])
+        coefs.append(ic[1])
+    lens = np.fromiter(map(len, idxs), dtype=np.int64, count=len(idxs))
+    rows = np.repeat(np.arange(len(idxs)), lens)
+    cols = np.fromiter((i for idx in idxs for i in idx), dtype=np.int64, count=int(lens.sum()))
+    vals = np.fromiter((c for coef in coefs for c in coef), dtype=float, count=int(lens.sum()))
     out = sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
     if len(cache) > 4096:
         cache.clear()
@@ -362,6 +364,8 @@ def _phi(lam: np.ndarray, mu: complex, p: int, tau: np.ndarray, el: np.ndarray |
     """Phi_p(lambda, mu, tau) = int_0^tau exp(lambda (tau - s)) s^p exp(mu s) ds, shape (r, T).
 
     ``el``: exp(lambda tau) (r, T) when the caller has it already."""
+    if np.ndim(tau) == 1 and np.shape(tau)[0] == 1:
+        return _phi1(lam, mu, p, float(tau[0]), None if el is None else el[:, 0])[:, None]
     lam = lam[:, None]
     tau = np.asarray(tau, float)[None, :]
     d = mu - lam
@@ -388,6 +392,35 @@ def _phi(lam: np.ndarray, mu: complex, p: int, tau: np.ndarray, el: np.ndarray |
         return big
 
 
+_SER = {q: np.array([1.0 / math.factorial(k + 1) if q == 0 else 1.0 / (math.factorial(k) * (k + 2))
+                     for k in range(14)]) for q in (0, 1)}
+
+
+def _phi1(lam: np.ndarray, mu: complex, p: int, tau: float, el: np.ndarray | None = None) -> np.ndarray:
+    """``_phi`` at one offset tau (s), shape (r,): the event-location case, with fewer array operations (the
+    series branch is evaluated only on the entries that need it, by Horner's rule)."""
+    d = mu - lam
+    z = d * tau
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        if el is None:
+            el = _exp(lam * tau)
+        em = complex(_exp(mu * tau)) if mu != 0 else 1.0
+        small = np.abs(z) < 0.5
+        if p == 0:
+            out = (em - el) / d
+        else:
+            out = (em * (z - 1.0) + el) / (d * d)
+        if small.any():
+            out = np.array(out, dtype=complex)
+            zs = z[small]
+            c = _SER[p]
+            ser = np.full(zs.shape, c[-1], dtype=complex)
+            for k in range(c.size - 2, -1, -1):
+                ser = ser * zs + c[k]
+            out[small] = el[small] * (tau ** (p + 1)) * ser
+        return out
+
+
 class _Model:
     """A reduced system for one state set; its modal form (or the matrix-exponential fallback) is built on
     first use for integration (``prepare``), not for consistency checks."""
@@ -401,6 +434,15 @@ class _Model:
         self.Ed = _flush(np.asarray(ev_rows @ red.Od))
         self.Edd = _flush(np.asarray(ev_rows @ red.Odd))
         self.ready = False
+
+    def absolute(self):
+        """Elementwise |A|, |B|, |Bd|, |Ey|, |Ew|, |Ed|, |Edd| (rounding scales of the consistency check),
+        computed once per state set."""
+        ab = self.__dict__.get("_abs")
+        if ab is None:
+            red = self.red
+            ab = self._abs = tuple(np.abs(M) for M in (red.A, red.B, red.Bd, self.Ey, self.Ew, self.Ed, self.Edd))
+        return ab
 
     def prepare(self):
         if self.ready:
@@ -423,16 +465,24 @@ class _Model:
                 self.Bm = _flush(self.Vinv @ red.B)
                 self.Bdm = _flush(self.Vinv @ red.Bd)
                 self.EyV = _flush(self.Ey @ self.V)
-                self.OyV = _flush(red.Oy @ self.V)
+                self._OyV = None          # Oy @ V (N, r), built on first use (``OyV``)
         else:
             self.lam = np.zeros(0, complex)
             self.V = self.Vinv = np.zeros((0, 0))
             self.Bm = self.Bdm = np.zeros((0, m))
             self.EyV = np.zeros((self.Ey.shape[0], 0))
-            self.OyV = np.zeros((red.Oy.shape[0], 0))
+            self._OyV = np.zeros((red.Oy.shape[0], 0))
         if not self.modal:
-            self.EyV, self.OyV = self.Ey, red.Oy
+            self.EyV, self._OyV = self.Ey, red.Oy
         self.ready = True
+
+    @property
+    def OyV(self):
+        """Output map of the modal coordinates, Oy @ V (N, r) (Oy itself in the fallback); built on first use:
+        a state set that lives for a few event-location steps never needs it (see ``x_at``)."""
+        if self._OyV is None:
+            self._OyV = _flush(self.red.Oy @ self.V)
+        return self._OyV
 
     def forcing(self, seg_terms):
         """seg_terms: list over sources of (terms0, terms1) -> dict (p, mu) -> (r,) coefficient."""
@@ -491,13 +541,22 @@ class _Model:
         return self.Vinv @ y if self.modal else y.astype(complex)
 
     def x_at(self, Xi, W, Wd, Wdd, rows=None):
-        """Unknowns (rows) from modal states Xi (r, T) and source values (m, T)."""
+        """Unknowns (rows) from modal states Xi (r, T) and source values (m, T). Fewer than r columns without a
+        built ``OyV``: Oy @ (V @ Xi) (the same product, associated the cheap way)."""
         red = self.red
         if rows is None:
             out = red.Ow @ W + red.Od @ Wd + red.Odd @ Wdd
-            return out + (self.OyV @ Xi).real if self.r else out
+            if not self.r:
+                return out
+            if self._OyV is None and Xi.shape[1] < self.r:
+                return out + red.Oy @ (self.V @ Xi).real
+            return out + (self.OyV @ Xi).real
         out = red.Ow[rows] @ W + red.Od[rows] @ Wd + red.Odd[rows] @ Wdd
-        return out + (self.OyV[rows] @ Xi).real if self.r else out
+        if not self.r:
+            return out
+        if self._OyV is None and Xi.shape[1] < self.r:
+            return out + red.Oy[rows] @ (self.V @ Xi).real
+        return out + (self.OyV[rows] @ Xi).real
 
     def g_at(self, Xi, W, Wd, Wdd):
         out = self.Ew @ W + self.Ed @ Wd + self.Edd @ Wdd
@@ -599,9 +658,9 @@ class ExactEngine:
             gd = m.Ey @ yd + m.Ew @ wd + m.Ed @ wdd + m.Edd @ wddd
             # slope tolerance: rounding level of the terms that make up gd, or a crossing of -tol only after
             # 0.1 % of the run
-            yd_scale = np.abs(red.A) @ np.abs(y) + np.abs(red.B) @ np.abs(w) + np.abs(red.Bd) @ np.abs(wd)
-            gd_scale = (np.abs(m.Ey) @ yd_scale + np.abs(m.Ew) @ np.abs(wd) + np.abs(m.Ed) @ np.abs(wdd)
-                        + np.abs(m.Edd) @ np.abs(wddd))
+            aA, aB, aBd, aEy, aEw, aEd, aEdd = m.absolute()
+            yd_scale = aA @ np.abs(y) + aB @ np.abs(w) + aBd @ np.abs(wd)
+            gd_scale = aEy @ yd_scale + aEw @ np.abs(wd) + aEd @ np.abs(wdd) + aEdd @ np.abs(wddd)
             rtol = np.maximum(rate_tol, 1e-7 * gd_scale)
             viol = np.maximum(-g / tol, np.where(g <= tol, -gd / rtol, 0.0))
             if not np.any(viol > 1.0):
@@ -817,6 +876,40 @@ class ExactEngine:
         W, Wd, Wdd = seg(tau)
         return m.x_at(Xi, W, Wd, Wdd)[:, 0]
 
+    @staticmethod
+    def _row_fn(m, xi0, forcing, seg, e, t0):
+        """Switching function ``e`` of the segment as a function of absolute time (s) -> float: the same closed
+        form as ``_Model.g_at`` restricted to one row (modal coefficients EyV[e] * xi0 and EyV[e] * a, the
+        source terms folded into one coefficient per basis term), for Brent's method. Falls back to the full
+        evaluation for the matrix-exponential form."""
+        if not m.modal or not m.r:
+            def full(tt):
+                tau = np.array([tt - t0])
+                W, Wd, Wdd = seg(tau)
+                return float(m.g_at(m.state(xi0, forcing, tau), W, Wd, Wdd)[e, 0])
+            return full
+        ey = m.EyV[e]
+        c0 = ey * xi0
+        terms = [(p, mu, ey * np.asarray(a)) for (p, mu), a in forcing.items() if np.any(a != 0)]
+        lam = m.lam
+        keys = seg.keys
+        sw = (m.Ew[e] @ seg.coef[0] + m.Ed[e] @ seg.coef[1] + m.Edd[e] @ seg.coef[2]) if keys else None
+
+        def g(tt):
+            tau = tt - t0
+            with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+                el = _exp(lam * tau)
+                acc = c0 @ el
+                for p, mu, ca in terms:
+                    acc = acc + ca @ _phi1(lam, mu, p, tau, el)
+            val = acc.real
+            if sw is not None:
+                basis = np.array([(tau ** p if p else 1.0) * (np.exp(mu * tau) if mu != 0 else 1.0)
+                                  for p, mu in keys])
+                val += (sw @ basis).real
+            return float(val)
+        return g
+
     def _locate(self, m, xi0, forcing, seg, t0, ta, tb, tol):
         """Earliest crossing time in (ta, tb] of a switching function that is violated at tb."""
         def g_at(tt):
@@ -837,8 +930,9 @@ class ExactEngine:
             if ga[e] - level <= 0:
                 self._located = int(e)
                 return ta
+            ge = self._row_fn(m, xi0, forcing, seg, int(e), t0)
             try:
-                te = brentq(lambda s_: g_at(s_)[e] - level, ta, best, xtol=1e-15 * max(abs(tb), 1e-300),
+                te = brentq(lambda s_: ge(s_) - level, ta, best, xtol=1e-15 * max(abs(tb), 1e-300),
                             rtol=4 * np.finfo(float).eps, maxiter=200)
             except ValueError:
                 continue
