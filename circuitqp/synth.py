@@ -144,7 +144,8 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
         s, vin_final, clamped = _voltage_scale(shaped, op, vin, config)
         var = max(abs(op.voltages.get(shaped.node_name(k), 0.0)) for k in range(2 * shaped.n)) * s
         if best is None or var > best[0] * 1.02:
-            best = (var, shaped, s, vin_final, clamped, op.diode_on)
+            best = (var, shaped, s, vin_final, clamped, op.diode_on,
+                    np.array([op.voltages[f"c{i}"] for i in range(shaped.rows)]))
         if it == config.balance_iterations or kappa is not None:
             break
         # balance: rows whose centre voltage (their multiplier, eq. KKT) dwarfs the variables get larger
@@ -155,7 +156,7 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
         if np.all(offs <= 1.5 * vref):
             break
         arr = rescale_rows(arr, factor)
-    var, arr, s, vin_final, clamped, best_on = best
+    var, arr, s, vin_final, clamped, best_on, centre_unit = best
     zmap = xmap.compose(split_map)          # x from nu (2n node values in problem units)
     arr.volts_per_unit = s
     P = sp.csr_matrix(zmap.P) if sp.issparse(zmap.P) else np.asarray(zmap.P)   # sparse: n x 2n, nnz ~ 2n
@@ -163,19 +164,22 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     readout = Readout(nodes, P / s, zmap.o)
     nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
                         vin_override=vin_final)
+    final_op = None
     if config.off_guard > 0:
-        vin_guarded = _guard_off_rows(arr, nl, vin_final, best_on, config)
+        vin_guarded = _guard_off_rows(arr, centre_unit * s, vin_final, best_on, config)
         if vin_guarded is not None:
-            vin_final = vin_guarded
-            nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
-                                vin_override=vin_final)
+            nl_g = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
+                                  vin_override=vin_guarded)
+            op_g = solve_dc(nl_g, check=False, initial_on=best_on)
+            if best_on is not None and op_g.diode_on == best_on:   # same diode states: the same operating point
+                nl, vin_final, final_op = nl_g, vin_guarded, op_g
     nl.options = dict(config.spice_options)
     nl.meta["tran_options"] = dict(config.spice_tran_options)
     nl.meta["comments"] = {"problem": qp.name, "variables": qp.n, "hessian": hessian,
                            "kappa": f"{arr.kappa:.6g}", "volts_per_unit": f"{s:.6g}"}
     nl.check()
     if config.nodeset:
-        nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1], initial_on=best_on)
+        nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1], initial_on=best_on, op=final_op)
     return Design(qp=qp, netlist=nl, array=arr, readout_map=AffineMap(readout.matrix, readout.offset),
                   method=hessian, hessian_error=arr.hessian_error(), kappa=arr.kappa, volts_per_unit=s,
                   clamped_rows=clamped, config=config, dc_on=best_on)
@@ -193,28 +197,28 @@ def _scale_split_rows(arr: ArrayProblem) -> ArrayProblem:
     return rescale_rows(arr, factor)
 
 
-def _guard_off_rows(arr: ArrayProblem, nl: Netlist, vin: np.ndarray, on: dict | None, cfg: ArrayConfig):
+def _guard_off_rows(arr: ArrayProblem, centre: np.ndarray, vin: np.ndarray, on: dict | None, cfg: ArrayConfig):
     """Raise the inputs (V, shape (rows,)) of inequality rows whose diode does not conduct at the exact operating
-    point but sits within ``cfg.off_guard`` of 0 V (weakly active rows: zero multiplier), so each has a reverse
-    voltage of at least the guard, without passing the rail (with headroom). Returns the new inputs, or None when no
-    row needs it.
+    point but sits within ``cfg.off_guard`` (V) of 0 V (weakly active rows: zero multiplier), so each has a reverse
+    voltage of at least the guard, without passing the rail (with headroom). ``centre``: centre-node voltages (V,
+    (rows,)) of that operating point (a non-conducting ideal diode carries no current, so its cathode sits at the
+    row input and its voltage is centre - input). Returns the new inputs, or None when no row needs it;
+    synthesize() keeps them only if the guarded circuit's exact operating point has the same diode states.
 
     Loosening a row whose multiplier is zero keeps the KKT conditions at the same point, so the optimum is unchanged
     exactly (the ideal circuit's x is the same). It matters for SPICE: at a degenerate vertex (more active rows than
     the rank of the active constraint matrix, e.g. QPCBLEND: 87 active rows, rank 81) diodes at 0 V with zero
-    current make the multipliers (centre node voltages) non-unique, so the Newton Jacobian is singular up to the
-    diodes' tiny incremental resistances and ngspice's .op does not converge."""
-    from circuitqp.sim.dc import solve_dc
-    op = solve_dc(nl, check=False, initial_on=on)
+    current leave the multipliers (centre node voltages) undetermined, and ngspice's .op did not converge.
+    The loosened inputs are specific to this QP's optimum (as are rail-clamped inputs): a caller that reuses the
+    circuit with other row inputs should set ``off_guard=0``."""
     target = cfg.v_rail * (1 - cfg.headroom)
     out = np.array(vin, dtype=float, copy=True)
+    on = on or {}
     changed = False
     for i in range(arr.rows):
-        name = f"DR{i}"
-        if arr.kind[i] != INEQ or op.diode_on.get(name, False):
+        if arr.kind[i] != INEQ or on.get(f"DR{i}", False):
             continue
-        v = op.voltages[f"c{i}"] - op.voltages[f"m{i}"]     # reverse-biased: v <= 0
-        need = cfg.off_guard + v
+        need = cfg.off_guard + (centre[i] - out[i])     # diode voltage centre - input <= 0
         if need > 0:
             new = min(out[i] + need, max(out[i], target))
             if new > out[i]:
@@ -223,11 +227,13 @@ def _guard_off_rows(arr: ArrayProblem, nl: Netlist, vin: np.ndarray, on: dict | 
     return out if changed else None
 
 
-def _nodeset(nl: Netlist, diode: dict, initial_on: dict | None = None) -> dict:
-    """Initial Newton guess for SPICE: the exact piecewise-linear operating point, with each conducting diode's
-    cathode moved down by the Shockley forward drop N*Vt*ln(1 + I/IS) at its ideal current (Vt at 300.15 K)."""
+def _nodeset(nl: Netlist, diode: dict, initial_on: dict | None = None, op=None) -> dict:
+    """Initial Newton guess for SPICE: the exact piecewise-linear operating point (``op``, the DCResult of ``nl``,
+    computed when None), with each conducting diode's cathode moved down by the Shockley forward drop
+    N*Vt*ln(1 + I/IS) at its ideal current (Vt at 300.15 K)."""
     from circuitqp.sim.dc import solve_dc
-    op = solve_dc(nl, check=False, initial_on=initial_on)   # warm start for the sparse active-set method
+    if op is None:
+        op = solve_dc(nl, check=False, initial_on=initial_on)   # warm start for the sparse active-set method
     ns = {k: v for k, v in op.voltages.items() if k != "0"}
     vt = 1.380649e-23 * 300.15 / 1.602176634e-19 * float(diode.get("N", 1.0))
     IS = float(diode.get("IS", 1e-14))

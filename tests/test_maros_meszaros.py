@@ -16,7 +16,7 @@ from circuitqp.synth import synthesize
 
 # problem -> ngspice check: "assert" (within 1e-3) or "miss" (the goal is not met: measured figure and cause in
 # docs/netlists.md; the test runs ngspice, requires a finite answer, and is a strict xfail on the 1e-3 goal)
-REALIZABLE = {"HS268": "assert", "S268": "assert", "QPTEST": "assert", "QPCBLEND": "miss", "DUALC1": "assert"}
+REALIZABLE = {"HS268": "assert", "S268": "assert", "QPTEST": "assert", "QPCBLEND": "assert", "DUALC1": "assert"}
 # singular-H problems that synthesize with regularize = f * max|H_ij| (ideal circuit vs the regularized optimum)
 REGULARIZED = {"TAME": 1e-2, "HS51": 1e-2, "HS52": 1e-4}
 
@@ -96,3 +96,34 @@ def test_shaping_range_names_resistor(mm_dir):
                   str(ei.value))
     assert m, str(ei.value)
     assert int(m.group(1)) < qp.n and float(m.group(2)) < 100
+
+
+def test_off_guard_keeps_optimum_and_lifts_degenerate_rows(mm_dir):
+    """QPCBLEND's optimum is a degenerate vertex (more active rows than the rank of their matrix); the ideal circuit
+    leaves some diodes at 0 V with zero current, which makes ngspice's Newton Jacobian singular. The guard loosens
+    exactly those zero-multiplier rows: the ideal solution is unchanged and every non-conducting diode ends up
+    reverse-biased by at least the guard (or its input sits at the rail)."""
+    from circuitqp.array import INEQ
+    from circuitqp.sim.dc import solve_dc
+    from circuitqp.synth import ArrayConfig
+    qp = load_problem(mm_dir / "QPCBLEND.mat")
+    ref = _reference(qp)
+    Ai = qp.A_ineq.toarray()
+    slack = qp.b_ineq - Ai @ ref.x
+    act = np.vstack([qp.A_eq.toarray(), Ai[np.abs(slack) < 1e-9], np.eye(qp.n)[np.abs(ref.x - qp.lb) < 1e-9]])
+    assert act.shape[0] > np.linalg.matrix_rank(act)          # degenerate vertex: dependent active rows
+    plain = synthesize(qp, config=ArrayConfig(off_guard=0.0))
+    guarded = synthesize(qp)
+    cfg = guarded.config
+    rail = cfg.v_rail * (1 - cfg.headroom)
+    for d in (plain, guarded):
+        assert _rel(d.solve_ideal(), ref.x) < 1e-6
+    def reverse(d):
+        op = solve_dc(d.netlist, check=False, initial_on=d.dc_on)
+        return {i: op.voltages[f"c{i}"] - op.voltages[f"m{i}"] for i in range(d.array.rows)
+                if d.array.kind[i] == INEQ and not op.diode_on[f"DR{i}"]}
+    before, after = reverse(plain), reverse(guarded)
+    assert min(-v for v in before.values()) < cfg.off_guard     # some rows sat on the edge without the guard
+    vin = {c.meta["row"]: c.value for c in guarded.netlist.by_role("rowsrc")}
+    for i, v in after.items():
+        assert -v >= cfg.off_guard * (1 - 1e-6) or vin[i] >= rail * (1 - 1e-12), (i, v)
