@@ -6,7 +6,7 @@ import numpy as np
 
 from circuitqp.cli import main
 
-from conftest import MAV
+from analysis_common import MAV
 
 SMALL = ["--scheduler", "inline", "--no-progress", "--tolerances", "0.5,1,2", "--digipot-bits", "6,8,10",
          "--coupling-pf", "1,5,10", "--parts", "TLV9062,OPA2365", "--step", "0.1"]

@@ -15,7 +15,7 @@ from circuitqp.netlist.ir import Component, Netlist
 from circuitqp.sim.mna import Circuit
 from circuitqp.sim.transient import operating_point, transient
 
-from conftest import one_row_netlist
+from analysis_common import one_row_netlist
 
 MAV_DYN = [{"name": "resistor_tol", "tol_pct": 1.0},
            {"name": "nic_mismatch", "tol_pct": 0.1, "matched": True, "margin": -0.01},

@@ -8,7 +8,7 @@ from circuitqp.analysis.errormodel import (ErrorModel, ErrorModelError, fit_erro
                                            validate)
 from circuitqp.analysis.montecarlo import run_sweep
 
-from conftest import MAV_VARS
+from analysis_common import MAV_VARS
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 from circuitqp.analysis.montecarlo import (ResumeMismatchError, SchedulerError, SweepError, evaluate_sample,
                                            read_results, run_sweep)
 
-from conftest import MAV, MAV_VARS, ROOT
+from analysis_common import MAV, MAV_VARS, ROOT
 
 
 def _same(a, b):

@@ -11,7 +11,7 @@ from circuitqp.analysis.montecarlo import SweepProblem, evaluate_sample, run_swe
 from circuitqp.errors import InputError, RangeError
 from circuitqp.netlist import eseries
 
-from conftest import MAV_VARS, one_row_netlist
+from analysis_common import MAV_VARS, one_row_netlist
 
 
 def _problem(nl):
