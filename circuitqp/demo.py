@@ -68,8 +68,8 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
         prob = os.path.join(out_dir, "mav_clf_cbf_qp.json")
         from circuitqp.io.json_io import save_json
         save_json(mav_qp_example(), prob)
-        print(f"  accuracy report: circuitqp report {prob} --samples {n} --out {sub}")
-        rc = cli_main(["report", prob, "--samples", n, "--out", sub])
+        print(f"  accuracy report: circuitqp report {prob} --samples {n} --out {sub} --no-progress")
+        rc = cli_main(["report", prob, "--samples", n, "--out", sub, "--no-progress"])
         summ = os.path.join(sub, "summary.json")
         if rc == 0 and os.path.exists(summ):
             s = json.load(open(summ))

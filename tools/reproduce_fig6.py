@@ -66,7 +66,9 @@ def plot(results: dict, path: str) -> None:
     fig.suptitle("Fig. 6 reproduction: saturation-only filter, analog (crosstalk model) vs digital (daqp)")
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110)
+    tmp = path + ".part.png"
+    fig.savefig(tmp, dpi=110)             # atomic: never a half-written figure
+    os.replace(tmp, path)
     plt.close(fig)
 
 

@@ -424,7 +424,9 @@ def _plots(out, results, s) -> list:
     def save(fig, name):
         fig.tight_layout()
         p = os.path.join(out, name)
-        fig.savefig(p, dpi=90)
+        tmp = p + ".part.png"
+        fig.savefig(tmp, dpi=90)          # atomic: a crash never leaves a half-written plot
+        os.replace(tmp, p)
         plt.close(fig)
         paths.append(p)
 
