@@ -8,15 +8,14 @@ import re
 import numpy as np
 import pytest
 
-from circuitqp.errors import NgspiceError, NotPositiveDefiniteError, RangeError
+from circuitqp.errors import NotPositiveDefiniteError, RangeError
 from circuitqp.io import load_problem
 from circuitqp.reference import solve_reference
 from circuitqp.sim.ngspice_proc import run_op_isolated as run_op   # killable worker: a stuck .op cannot block
 from circuitqp.synth import synthesize
 
-# problem -> ngspice check: "assert" (within 1e-3) or "miss" (the goal is not met: measured figure and cause in
-# docs/netlists.md; the test runs ngspice, requires a finite answer, and is a strict xfail on the 1e-3 goal)
-REALIZABLE = {"HS268": "assert", "S268": "assert", "QPTEST": "assert", "QPCBLEND": "assert", "DUALC1": "assert"}
+# every realizable problem: ngspice .op on the exported netlist within 1e-3 (measured figures in docs/netlists.md)
+REALIZABLE = ("HS268", "S268", "QPTEST", "QPCBLEND", "DUALC1")
 # singular-H problems that synthesize with regularize = f * max|H_ij| (ideal circuit vs the regularized optimum)
 REGULARIZED = {"TAME": 1e-2, "HS51": 1e-2, "HS52": 1e-4}
 
@@ -42,16 +41,9 @@ def test_realizable_problem_matches_reference(mm_dir, name):
     ref = _reference(qp)
     d = synthesize(qp)
     assert _rel(d.solve_ideal(), ref.x) < 1e-6
-    try:
-        x = d.netlist.readout.apply(run_op(d.netlist, timeout=60 if REALIZABLE[name] == "assert" else 20))
-    except NgspiceError as exc:
-        if REALIZABLE[name] == "miss":
-            pytest.xfail(f"{name}: ngspice .op did not converge ({exc}); docs/netlists.md")
-        raise
+    x = d.netlist.readout.apply(run_op(d.netlist, timeout=60))
     assert x.shape == (qp.n,) and np.all(np.isfinite(x))
     err = _rel(x, ref.x)
-    if REALIZABLE[name] == "miss" and err >= 1e-3:
-        pytest.xfail(f"{name}: ngspice .op error {err:.2e} misses 1e-3 (docs/netlists.md)")
     assert err < 1e-3, f"{name}: ngspice .op error {err:.2e}"
 
 

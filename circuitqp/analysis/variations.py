@@ -33,7 +33,7 @@ Tolerances are in percent (``tol_pct=1.0`` is 1 %). Randomness comes only from t
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -264,19 +264,26 @@ def _converter_params(self, what):
 
 
 @dataclass
-class DACQuantization(Variation):
-    """Row-input DAC: every ``rowsrc`` V source quantized to ``bits`` over [v_min, v_max] (V), or a ``preset``
-    ("MAX5725", default 12 bit over +-2.5 V). A source outside the range is an error (it would clip)."""
+class _Converter(Variation):
+    """A data converter: ``bits`` over [v_min, v_max] (V), each taken from ``preset`` when not given."""
 
     bits: int | None = None
     v_min: float | None = None
     v_max: float | None = None
-    preset: str | None = "MAX5725"
-    name = "dac"
+    preset: str | None = None
     random = False
 
     def params(self):
         return _converter_params(self, self.name)
+
+
+@dataclass
+class DACQuantization(_Converter):
+    """Row-input DAC: every ``rowsrc`` V source quantized to ``bits`` over [v_min, v_max] (V), or a ``preset``
+    ("MAX5725", default 12 bit over +-2.5 V). A source outside the range is an error (it would clip)."""
+
+    preset: str | None = "MAX5725"
+    name = "dac"
 
     def validate(self, nl):
         bits, lo, hi = self.params()
@@ -295,19 +302,12 @@ class DACQuantization(Variation):
 
 
 @dataclass
-class ADCQuantization(Variation):
+class ADCQuantization(_Converter):
     """Output ADC: the readout's node voltages quantized to ``bits`` over [v_min, v_max] (V) before the readout
     map, or a ``preset`` ("STM32F405", 12 bit over +-1.65 V about the array ground)."""
 
-    bits: int | None = None
-    v_min: float | None = None
-    v_max: float | None = None
     preset: str | None = "STM32F405"
     name = "adc"
-    random = False
-
-    def params(self):
-        return _converter_params(self, self.name)
 
     def validate(self, nl):
         self.params()

@@ -450,20 +450,7 @@ def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
     D = np.flatnonzero(Dm)
     Nn = np.flatnonzero(~Dm)
     CDD = Ch[np.ix_(D, D)]
-    scale = np.abs(CDD).max(initial=0.0)
-    if D.size and np.count_nonzero(CDD - np.diag(np.diag(CDD))) == 0:
-        dv = np.diag(CDD)
-        ok = np.abs(dv) > 1e-14 * scale
-        E = np.eye(D.size)
-        U1, V1, S1, U0, V0 = E[:, ok], E[:, ok], dv[ok], E[:, ~ok], E[:, ~ok]
-    elif D.size:
-        Uc, sv, Vt = np.linalg.svd(CDD)
-        ok = sv > 1e-12 * sv.max()
-        U1, S1, V1 = Uc[:, ok], sv[ok], Vt[ok].T
-        U0, V0 = Uc[:, ~ok], Vt[~ok].T
-    else:
-        U1 = V1 = U0 = V0 = np.zeros((0, 0))
-        S1 = np.zeros(0)
+    U1, S1, V1, U0, V0 = _split_capacitance(CDD)
     r = S1.size
     n0 = V0.shape[1]
     nz = nh - r
@@ -566,6 +553,23 @@ def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
                    info={"constraints": int(c), "dynamic": int(r), "algebraic": int(nz), "unknowns": int(N)})
 
 
+def _split_capacitance(CDD: np.ndarray) -> tuple:
+    """SVD split of the dynamic block CDD (k, k) = U1 diag(S1) V1^T + (rank-deficient part spanned by U0, V0):
+    returns (U1, S1, V1, U0, V0); a diagonal CDD is split by its entries without an SVD."""
+    k = CDD.shape[0]
+    if k == 0:
+        z = np.zeros((0, 0))
+        return z, np.zeros(0), z, z, z
+    if np.count_nonzero(CDD - np.diag(np.diag(CDD))) == 0:
+        dv = np.diag(CDD)
+        ok = np.abs(dv) > 1e-14 * np.abs(CDD).max(initial=0.0)
+        E = np.eye(k)
+        return E[:, ok], dv[ok], E[:, ok], E[:, ~ok], E[:, ~ok]
+    Uc, sv, Vt = np.linalg.svd(CDD)
+    ok = sv > 1e-12 * sv.max()
+    return Uc[:, ok], sv[ok], Vt[ok].T, Uc[:, ~ok], Vt[~ok].T
+
+
 def _eliminate(ckt, G, U, rc):
     """Constraint elimination (depends only on the constraint rows and their values; cached per circuit)."""
     N, m = ckt.N, ckt.m
@@ -666,23 +670,7 @@ def reduce_descriptor(ckt: Circuit, G: sp.csr_matrix, C: sp.csr_matrix, want_cur
     D = np.flatnonzero(Dm)
     Nn = np.flatnonzero(~Dm)
     CDD = _dense(Ch[D][:, D])
-    scale = np.abs(CDD).max(initial=0.0)
-    if D.size and np.count_nonzero(CDD - np.diag(np.diag(CDD))) == 0:
-        dv = np.diag(CDD)
-        ok = np.abs(dv) > 1e-14 * scale
-        U1 = np.eye(D.size)[:, ok]
-        V1 = U1
-        S1 = dv[ok]
-        U0 = np.eye(D.size)[:, ~ok]
-        V0 = U0
-    elif D.size:
-        Uc, sv, Vt = np.linalg.svd(CDD)
-        ok = sv > 1e-12 * sv.max()
-        U1, S1, V1 = Uc[:, ok], sv[ok], Vt[ok].T
-        U0, V0 = Uc[:, ~ok], Vt[~ok].T
-    else:
-        U1 = V1 = U0 = V0 = np.zeros((0, 0))
-        S1 = np.zeros(0)
+    U1, S1, V1, U0, V0 = _split_capacitance(CDD)
     r = S1.size
     n0 = V0.shape[1]
     nz = nh - r

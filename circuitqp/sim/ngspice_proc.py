@@ -68,17 +68,28 @@ class NgspiceWorker:
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
         theirs.close()
         self._proc, self._conn = proc, Connection(mine.detach())
-        if not self._conn.poll(_START_S):
-            self._kill()
-            raise NgspiceError(f"the ngspice worker process did not start within {_START_S:g} s")
-        try:
-            status, payload = self._conn.recv()
-        except (EOFError, OSError):
-            self._kill()
-            raise NgspiceError("the ngspice worker process exited while starting") from None
+        status, payload = self._receive(_START_S, f"the ngspice worker process did not start within {_START_S:g} s",
+                                        "the ngspice worker process exited while starting")
         if status == "err":
             self._kill()
             raise payload
+
+    def _receive(self, limit: float, late: str, died: str) -> tuple:
+        """The worker's next (status, payload) within ``limit`` seconds; otherwise the worker is killed and
+        NgspiceError(``late``) / NgspiceError(``died``) is raised."""
+        try:
+            ready = self._conn.poll(limit)
+        except OSError as exc:
+            self._kill()
+            raise NgspiceError(f"ngspice worker died: {exc}") from None
+        if not ready:
+            self._kill()
+            raise NgspiceError(late)
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            self._kill()
+            raise NgspiceError(died) from None
 
     def _alive(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
@@ -111,18 +122,12 @@ class NgspiceWorker:
                 self._start()
             try:
                 self._conn.send((text, float(timeout if inner_timeout is None else inner_timeout)))
-                ready = self._conn.poll(float(timeout) + _GRACE_S)
             except OSError as exc:
                 self._kill()
                 raise NgspiceError(f"ngspice worker died: {exc}") from None
-            if not ready:
-                self._kill()
-                raise NgspiceError(f"ngspice did not finish within {timeout:g} s; its worker process was killed")
-            try:
-                status, payload = self._conn.recv()
-            except (EOFError, OSError):
-                self._kill()
-                raise NgspiceError("ngspice worker process died during the run (crash inside ngspice)") from None
+            status, payload = self._receive(
+                float(timeout) + _GRACE_S, f"ngspice did not finish within {timeout:g} s; its worker process was killed",
+                "ngspice worker process died during the run (crash inside ngspice)")
             if status == "err":
                 if self._proc is not None:
                     try:

@@ -977,16 +977,8 @@ class BDFEngine:
                     raise SingularCircuitError("singular transient matrix; involved: "
                                                + ", ".join(ckt.null_names(M))) from None
                 self.counters["factorizations"] += 1
-            dx = -lu.solve(F)
-            xn = x + dx
-            for d in ckt.nl:
-                d.limit(xn, x)
-            step = xn - x
-            x = xn
-            self.counters["newton"] += 1
-            vs, is_ = _scales(ckt, x)
-            if lin or (np.all(np.abs(step[ckt.is_node]) <= self.reltol * vs * 1e-3 + self.vntol * 1e-3) and
-                       np.all(np.abs(step[~ckt.is_node]) <= self.reltol * is_ * 1e-3 + self.abstol)):
+            x, done = self._newton_update(x, -lu.solve(F))
+            if lin or done:
                 return x, True
         return x, False
 
@@ -1023,17 +1015,23 @@ class BDFEngine:
                 raise SingularCircuitError("singular transient matrix; involved: "
                                            + ", ".join(ckt.null_names(M))) from None
             self.counters["factorizations"] += 1
-            xn = x + dx
-            for d in ckt.nl:
-                d.limit(xn, x)
-            step = xn - x
-            x = xn
-            self.counters["newton"] += 1
-            vs, is_ = _scales(ckt, x)
-            if (np.all(np.abs(step[ckt.is_node]) <= self.reltol * vs * 1e-3 + self.vntol * 1e-3) and
-                    np.all(np.abs(step[~ckt.is_node]) <= self.reltol * is_ * 1e-3 + self.abstol)):
+            x, done = self._newton_update(x, dx)
+            if done:
                 return x, True
         return x, False
+
+    def _newton_update(self, x, dx):
+        """One limited Newton update x + dx (device limiting applied); returns (new x, converged?)."""
+        ckt = self.ckt
+        xn = x + dx
+        for d in ckt.nl:
+            d.limit(xn, x)
+        step = xn - x
+        self.counters["newton"] += 1
+        vs, is_ = _scales(ckt, xn)
+        done = (np.all(np.abs(step[ckt.is_node]) <= self.reltol * vs * 1e-3 + self.vntol * 1e-3) and
+                np.all(np.abs(step[~ckt.is_node]) <= self.reltol * is_ * 1e-3 + self.abstol))
+        return xn, bool(done)
 
     def run(self, t_out, x0, rows_out, v_limit=V_LIMIT, hmax=None):
         ckt = self.ckt
