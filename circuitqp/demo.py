@@ -1,6 +1,15 @@
 """``circuitqp demo``: the main job. Synthesizes the MAV CLF-CBF-QP and the Section V saturation QP circuits,
-verifies them (exact piecewise-linear DC and stock ngspice) against the casadi reference, writes the netlists,
-and runs the closed-loop MAV scenario when the control package is present."""
+verifies them (exact piecewise-linear DC and stock ngspice in the killable worker) against the casadi reference,
+writes the netlists, flies the closed-loop MAV scenario, runs the accuracy report and reproduces Fig. 6 — all
+through library calls (no subcommand strings, no subprocess besides the ngspice worker).
+
+    from circuitqp.demo import run_demo
+    run_demo("out/demo", quick=True)
+
+Files in OUT: the netlists + readout maps, fig6.png and demo_summary.json (written together at the end), the
+folders mav_<backend>_<rate>hz/ and report_mav/ (each replaced as a whole by its stage), mav_clf_cbf_qp.json.
+A stage that fails is reported (``failed: ...``) and the demo exits 1 after writing what succeeded.
+"""
 from __future__ import annotations
 
 import json
@@ -9,17 +18,16 @@ import time
 
 import numpy as np
 
+from circuitqp.errors import CircuitQPError
 
-def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
+
+def _verify(out_dir: str, report: dict, files: dict) -> None:
     from circuitqp.control.qp_builder import mav_qp_example, saturation_qp_example
-    from circuitqp.netlist.ir import atomic_write_many
+    from circuitqp.netlist.ir import readout_path
+    from circuitqp.netlist.spice import write_spice
     from circuitqp.reference import solve_reference
     from circuitqp.sim.ngspice_proc import run_op_isolated
     from circuitqp.synth import synthesize
-
-    os.makedirs(out_dir, exist_ok=True)
-    report = {}
-    print("circuitqp demo — QP -> analog resistor array -> SPICE, verified against casadi (daqp)")
     for name, make in (("mav_clf_cbf_qp", mav_qp_example), ("mav_saturation_qp", saturation_qp_example)):
         qp = make()
         ref = solve_reference(qp)
@@ -33,69 +41,92 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
             e_i = float(np.abs(x_ideal - ref.x).max() / scale)
             e_n = float(np.abs(x_ng - ref.x).max() / scale)
             if method == "exact":
-                design.netlist.write(os.path.join(out_dir, f"{name}.cir"))
+                path = os.path.join(out_dir, f"{name}.cir")
+                files[path] = write_spice(design.netlist)
+                files[readout_path(path)] = json.dumps(design.netlist.readout.to_json(), indent=1) + "\n"
             print(f"  {design.summary_line()}")
             print(f"    synth {t_syn * 1e3:.1f} ms | ideal-circuit rel. error {e_i:.2e} | ngspice .op rel. error "
                   f"{e_n:.2e} | x_ref = {np.array2string(ref.x, precision=4)}")
             report[f"{name}/{method}"] = {**design.summary(), "ideal_rel_error": e_i, "ngspice_rel_error": e_n}
-    try:
-        from circuitqp.control import cli_mav  # noqa: F401
-        have_mav = True
-    except ImportError:
-        have_mav = False
-    if have_mav:
-        from circuitqp.cli import main as cli_main
-        dur = "4" if quick else "20"
-        for rate, backend in (("100", "digital"), ("1000", "analog-model")):
-            sub = os.path.join(out_dir, f"mav_{backend}_{rate}hz")
-            print(f"  closed loop: circuitqp mav --rate {rate} --backend {backend} --duration {dur} --out {sub}")
-            rc = cli_main(["mav", "--rate", rate, "--backend", backend, "--out", sub, "--duration", dur])
-            summ = os.path.join(sub, "summary.json")
-            if rc == 0 and os.path.exists(summ):
-                s = json.load(open(summ))
-                report[f"mav/{backend}/{rate}"] = s
-                print(f"    collisions {s.get('collisions')}, min barrier {s.get('min_barrier'):.4g}, "
-                      f"real-time factor {s.get('real_time_factor', float('nan')):.3g}")
-    try:
-        from circuitqp.analysis import cli_report  # noqa: F401
-        have_report = True
-    except ImportError:
-        have_report = False
-    if have_report:
-        from circuitqp.cli import main as cli_main
-        sub = os.path.join(out_dir, "report_mav")
-        n = "200" if quick else "1000"
-        prob = os.path.join(out_dir, "mav_clf_cbf_qp.json")
-        from circuitqp.io.json_io import save_json
-        save_json(mav_qp_example(), prob)
-        print(f"  accuracy report: circuitqp report {prob} --samples {n} --out {sub} --no-progress")
-        rc = cli_main(["report", prob, "--samples", n, "--out", sub, "--no-progress"])
-        summ = os.path.join(sub, "summary.json")
-        if rc == 0 and os.path.exists(summ):
-            s = json.load(open(summ))
-            report["report/mav"] = s
-            st = s.get("settling_time_s") or {}
-            print(f"    RMS error {s.get('rms_error')}, {s.get('rms_error_pct_range')} % of range, "
-                  f"{s.get('samples')} samples; settling median {st.get('median')} s, p95 {st.get('p95')} s; "
-                  f"stable fraction {s.get('stable_fraction')}")
-    tool = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools", "reproduce_fig6.py")
-    if os.path.exists(tool):
-        import subprocess
-        import sys
-        dur = "4" if quick else "12"
-        png = os.path.join(out_dir, "fig6.png")
-        print(f"  Section V / Fig. 6: tools/reproduce_fig6.py --duration {dur} --out {png} --json")
-        pr = subprocess.run([sys.executable, tool, "--duration", dur, "--out", png, "--json"], capture_output=True,
-                            text=True, timeout=1800)
-        lines = [ln for ln in pr.stdout.splitlines() if ln.startswith("{")]
-        if pr.returncode == 0 and lines:
-            f6 = json.loads(lines[-1])
-            report["fig6"] = f6
-            print(f"    RMS error of mu_qp, % of range: prototype (calibrated crosstalk) "
-                  f"{f6['rms_error_pct_range']['prototype']:.3g}, improved layout "
-                  f"{f6['rms_error_pct_range']['improved']:.3g}")
-        else:
-            print(f"    failed (exit {pr.returncode}): {pr.stderr.strip().splitlines()[-1:] }")
-    atomic_write_many({os.path.join(out_dir, "demo_summary.json"): json.dumps(report, indent=1, default=float)})
+
+
+def _mav(out_dir: str, quick: bool, report: dict) -> None:
+    from circuitqp.control.flight import fly_with_comparison
+    from circuitqp.control.outputs import write_outputs
+    dur = 4.0 if quick else 20.0
+    for rate, backend in ((100.0, "digital"), (1000.0, "analog-model")):
+        sub = os.path.join(out_dir, f"mav_{backend}_{rate:g}hz")
+        print(f"  closed loop: {rate:g} Hz, backend {backend}, {dur:g} s -> {sub}")
+        res, compare = fly_with_comparison(rate, backend, duration=dur)
+        s = res.summary
+        title = f"{rate:g} Hz, {backend}: collisions {s['collisions']}, min B {s['min_barrier']:.3g}"
+        write_outputs(res, sub, s, title=title, compare=compare)
+        s = json.loads(json.dumps(s, default=_jsonable))
+        report[f"mav/{backend}/{rate:g}"] = s
+        print(f"    collisions {s.get('collisions')}, min barrier {s.get('min_barrier'):.4g}, "
+              f"real-time factor {s.get('real_time_factor', float('nan')):.3g}")
+
+
+def _report(out_dir: str, quick: bool, report: dict) -> None:
+    from circuitqp.analysis.report import report as run_report
+    from circuitqp.control.qp_builder import mav_qp_example
+    from circuitqp.io.json_io import save_json
+    sub = os.path.join(out_dir, "report_mav")
+    n = 200 if quick else 1000
+    prob = os.path.join(out_dir, "mav_clf_cbf_qp.json")
+    save_json(mav_qp_example(), prob)
+    print(f"  accuracy report: {prob}, {n} samples -> {sub}")
+    s = run_report(prob, sub, samples=n, no_progress=True)
+    report["report/mav"] = s
+    st = s.get("settling_time_s") or {}
+    print(f"    RMS error {s.get('rms_error')}, {s.get('rms_error_pct_range')} % of range, "
+          f"{s.get('samples')} samples; settling median {st.get('median')} s, p95 {st.get('p95')} s; "
+          f"stable fraction {s.get('stable_fraction')}")
+
+
+def _fig6(out_dir: str, quick: bool, report: dict, files: dict) -> None:
+    from circuitqp.analysis import fig6
+    dur = 4.0 if quick else 12.0
+    png = os.path.join(out_dir, "fig6.png")
+    print(f"  Section V / Fig. 6: circuitqp.analysis.fig6.reproduce, {dur:g} s -> {png}")
+    cfg = fig6.Fig6Config(duration=dur, seed=0, rate_hz=1000.0, budget_s=min(0.6e-3, 1.0 / 1000.0))
+    f6, results = fig6.reproduce(cfg)
+    f6["figure"] = png
+    files[png] = fig6.figure_png(results)
+    report["fig6"] = f6
+    print(f"    RMS error of mu_qp, % of range: prototype (calibrated crosstalk) "
+          f"{f6['rms_error_pct_range']['prototype']:.3g}, improved layout "
+          f"{f6['rms_error_pct_range']['improved']:.3g}")
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return float(o)
+
+
+def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
+    """Run the demo into ``out_dir`` (``quick``: 4 s flights, 200 report samples, 4 s Fig. 6 flight); returns the
+    exit code (0, or 1 when a stage failed; the failures are in demo_summary.json)."""
+    from circuitqp.fileio import atomic_write_many, check_output_dir
+    check_output_dir(out_dir, "--out")
+    os.makedirs(out_dir, exist_ok=True)
+    report, files, failed = {}, {}, {}
+    print("circuitqp demo — QP -> analog resistor array -> SPICE, verified against casadi (daqp)")
+    _verify(out_dir, report, files)
+    for stage, fn in (("mav", lambda: _mav(out_dir, quick, report)),
+                      ("report", lambda: _report(out_dir, quick, report)),
+                      ("fig6", lambda: _fig6(out_dir, quick, report, files))):
+        try:
+            fn()
+        except CircuitQPError as exc:
+            failed[stage] = f"{type(exc).__name__}: {exc}"
+            print(f"    failed: {failed[stage]}")
+    if failed:
+        report["failed"] = failed
+    files[os.path.join(out_dir, "demo_summary.json")] = json.dumps(report, indent=1, default=_jsonable)
+    atomic_write_many(files)
     print(f"  wrote {out_dir}/ (netlists, readout maps, demo_summary.json)")
-    return 0
+    return 1 if failed else 0

@@ -50,6 +50,11 @@ class RangeError(InputError):
     """The QP cannot be realized within the configured resistor range or voltage rails."""
 
 
+class OutputPathError(InputError):
+    """An output target cannot be written: a directory where a file is expected, a file where a directory is
+    expected, or a missing parent folder. The message names the option (``-o``, ``--out``, ...)."""
+
+
 class NetlistError(InputError):
     """A netlist is malformed: floating nets, no DC path to ground, unknown cards, duplicate names."""
 
@@ -76,3 +81,14 @@ class UnstableCircuitError(CircuitQPError):
     def __init__(self, message, modes=None):
         super().__init__(message)
         self.modes = modes or []
+
+
+class CertificateError(CircuitQPError):
+    """An answer failed its KKT certificate against the original QP (CLI exit code 4). ``.certificate`` holds the
+    :class:`circuitqp.certificate.Certificate`; the message names the first failed condition and its row."""
+
+    exit_code = 4
+
+    def __init__(self, message, certificate=None):
+        super().__init__(message)
+        self.certificate = certificate

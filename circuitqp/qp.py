@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from circuitqp.names import safe_text
 from circuitqp.errors import (BoundsError, InfeasibleError, NonFiniteError, NotPositiveDefiniteError,
                               NotSymmetricError, ShapeError)
 
@@ -26,11 +27,15 @@ def _as_csr(M, name: str, shape=None) -> sp.csr_matrix:
             raise ShapeError(f"{name}: missing")
         return sp.csr_matrix(shape, dtype=float)
     if sp.issparse(M):
+        if M.dtype.kind not in "biuf":
+            raise ShapeError(f"{name}: not a real numeric matrix (dtype {M.dtype}); complex values are not a QP")
         out = sp.csr_matrix(M, dtype=float)
     else:
         try:
-            arr = np.asarray(M, dtype=float)
-        except (TypeError, ValueError) as exc:
+            arr = _float_array(M, name)
+        except ShapeError:
+            raise
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ShapeError(f"{name}: not a numeric matrix ({exc})") from None
         if arr.ndim == 1 and arr.size == 0:
             arr = arr.reshape(0, shape[1] if shape else 0)
@@ -47,12 +52,34 @@ def _as_csr(M, name: str, shape=None) -> sp.csr_matrix:
     return out
 
 
+def _check_real(v, name: str) -> None:
+    """ShapeError for complex input (numpy would silently drop the imaginary part)."""
+    if sp.issparse(v):
+        v = v.data
+    if isinstance(v, (complex, np.complexfloating)) or (isinstance(v, np.ndarray) and np.iscomplexobj(v)):
+        raise ShapeError(f"{name}: complex values; a QP needs real numbers")
+
+
+def _float_array(v, name: str) -> np.ndarray:
+    """``np.asarray(v, float)``; complex entries (even numpy scalars inside lists) raise ShapeError."""
+    import warnings
+    _check_real(v, name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", np.exceptions.ComplexWarning)
+        try:
+            return np.asarray(v, dtype=float)
+        except np.exceptions.ComplexWarning:
+            raise ShapeError(f"{name}: complex values; a QP needs real numbers") from None
+
+
 def _as_vec(v, name: str, n: int, default: float, allow_pos_inf=False, allow_neg_inf=False) -> np.ndarray:
     if v is None:
         return np.full(n, default, dtype=float)
     try:
-        arr = np.asarray(v, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
+        arr = _float_array(v, name).reshape(-1)
+    except ShapeError:
+        raise
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ShapeError(f"{name}: not a numeric vector ({exc})") from None
     if arr.size != n:
         raise ShapeError(f"{name}: expected length {n}, got {arr.size}")
@@ -69,7 +96,9 @@ def _as_vec(v, name: str, n: int, default: float, allow_pos_inf=False, allow_neg
 @dataclass
 class QP:
     """Convex QP; see the module docstring. Shapes: H (n, n), f (n,), A_ineq (p, n), b_ineq (p,),
-    A_eq (q, n), b_eq (q,), lb/ub (n,). ``c0`` is a constant objective offset; ``name`` is for reports only."""
+    A_eq (q, n), b_eq (q,), lb/ub (n,). ``c0`` is a constant objective offset; ``name`` is for reports only and
+    is stored as :func:`circuitqp.names.safe_text` of what was given (one line, safe characters: it reaches netlist
+    titles, plots and reports)."""
 
     H: object
     f: object = None
@@ -84,6 +113,8 @@ class QP:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        self.name = safe_text(self.name, limit=120)
+        self_raw = {"A_ineq": self.A_ineq, "A_eq": self.A_eq}
         H = _as_csr(self.H, "H")
         if H.shape[0] != H.shape[1]:
             raise ShapeError(f"H: must be square, got shape {H.shape}")
@@ -104,14 +135,23 @@ class QP:
         for nm, M in (("A_ineq", self.A_ineq), ("A_eq", self.A_eq)):
             if M.shape[1] != n:
                 raise ShapeError(f"{nm}: has {M.shape[1]} columns, H has {n} variables")
+        # a matrix needs its right-hand side and a right-hand side its matrix (checked before any default is filled)
+        for A_nm, b_nm, M, b in (("A_ineq", "b_ineq", self.A_ineq, self.b_ineq), ("A_eq", "b_eq", self.A_eq, self.b_eq)):
+            if M.shape[0] and b is None:
+                raise ShapeError(f"{b_nm}: missing, {A_nm} has {M.shape[0]} rows (give {b_nm} with {M.shape[0]} "
+                                 f"entries)")
+            if b is not None and not M.shape[0]:
+                try:
+                    size = b.shape[0] * b.shape[1] if sp.issparse(b) else np.asarray(b, dtype=object).size
+                except (TypeError, ValueError, OverflowError) as exc:
+                    raise ShapeError(f"{b_nm}: not a numeric vector ({exc})") from None
+                if size:
+                    raise ShapeError(f"{b_nm}: has {size} entries but {A_nm} is "
+                                     f"{'missing' if self_raw[A_nm] is None else 'empty'} (0 rows)")
         self.b_ineq = _as_vec(self.b_ineq, "b_ineq", self.A_ineq.shape[0], np.inf, allow_pos_inf=True)
         if self.b_ineq.size and np.any(np.isneginf(self.b_ineq)):
             i = int(np.flatnonzero(np.isneginf(self.b_ineq))[0])
             raise InfeasibleError(f"b_ineq[{i}] = -inf: row {i} of A_ineq x <= b_ineq can never hold")
-        if self.A_eq.shape[0] and self.b_eq is None:
-            raise ShapeError(f"b_eq: missing, A_eq has {self.A_eq.shape[0]} rows")
-        if self.A_ineq.shape[0] and self.b_ineq is None:
-            raise ShapeError(f"b_ineq: missing, A_ineq has {self.A_ineq.shape[0]} rows")
         self.b_eq = _as_vec(self.b_eq, "b_eq", self.A_eq.shape[0], 0.0)
         self.lb = _as_vec(self.lb, "lb", n, -np.inf, allow_neg_inf=True)
         self.ub = _as_vec(self.ub, "ub", n, np.inf, allow_pos_inf=True)
@@ -122,6 +162,10 @@ class QP:
         if bad.size:
             j = int(bad[0])
             raise BoundsError(f"variable {j}: lb = {self.lb[j]:.6g} > ub = {self.ub[j]:.6g}")
+        try:
+            self.c0 = float(self.c0)
+        except (TypeError, ValueError, OverflowError):
+            raise ShapeError(f"c0 = {self.c0!r}: must be a number") from None
         if not np.isfinite(self.c0):
             raise NonFiniteError(f"c0 = {self.c0}: must be finite")
         self._check_zero_rows()

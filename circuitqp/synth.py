@@ -24,7 +24,12 @@ from circuitqp.reductions.array_steps import rescale_rows
 class ArrayConfig:
     """Physical limits: resistor range (ohm), rails (V, symmetric), headroom fraction kept below the rails,
     smallest full-scale signal on a variable node (V), the near-ideal diode model for SPICE, and ``off_guard`` (V):
-    the smallest reverse voltage kept on a non-conducting diode (see :func:`_guard_off_rows`; 0 disables)."""
+    the smallest reverse voltage kept on a non-conducting diode (see :func:`_guard_off_rows`; 0 disables).
+
+    SPICE defaults (measured, docs/netlists.md "Accuracy"): diode N=1e-4 with each conducting row's source
+    trimmed by its forward drop (``nodeset=True`` also writes the trim, see :func:`_nodeset`), ``.op`` reltol=1e-6.
+    A stiffer diode (smaller N) shrinks the untrimmed drop but ngspice's own rounding grows with the diode
+    conductance I/(N*Vt); a larger reltol lets Newton stop early."""
 
     r_min: float = 100.0
     r_max: float = 10e6
@@ -34,8 +39,8 @@ class ArrayConfig:
     balance_iterations: int = 8
     nodeset: bool = True
     off_guard: float = 1e-4
-    diode_model: tuple = ("DQP", {"IS": 1e-12, "N": 1e-7})
-    spice_options: dict = field(default_factory=lambda: {"reltol": 1e-3, "abstol": 1e-12, "vntol": 1e-9,
+    diode_model: tuple = ("DQP", {"IS": 1e-12, "N": 1e-4})
+    spice_options: dict = field(default_factory=lambda: {"reltol": 1e-6, "abstol": 1e-12, "vntol": 1e-9,
                                                          "itl1": 1000})
     spice_tran_options: dict = field(default_factory=lambda: {"reltol": 1e-9, "abstol": 1e-15, "vntol": 1e-12,
                                                               "gmin": 1e-15})
@@ -69,6 +74,27 @@ class Design:
         """Original variables x (n,) from the exact DC operating point of the ideal circuit."""
         from circuitqp.sim.dc import solve_dc
         return solve_dc(self.netlist, check=False, initial_on=self.dc_on).readout(self.netlist)
+
+    def answer(self, voltages: dict, reference_x=None, tol=None, engine: str = "ideal") -> "Answer":
+        """x, multipliers and KKT certificate (against ``self.qp``) from node voltages (V; {node: V} including the
+        row centres ``c<i>``, e.g. a DC result's ``voltages`` or ngspice's ``.op``).
+
+        Multipliers come from the readout's dual map (row centre voltages, see
+        :func:`circuitqp.reductions.array_steps.row_multiplier_readout`); when that is not exact (paper Hessian:
+        the circuit's multipliers belong to its realized Hessian) or the voltages lack a centre node (e.g. a
+        realization that renamed it), they are estimated by least squares on the active set and
+        ``certificate.duals_source`` says so. ``tol``: see :func:`circuitqp.certificate.certify`; None = the
+        default of ``engine`` ("ideal", "ngspice", "transient", "montecarlo"; the paper Hessian's O(1/d) error
+        is not excused: such answers fail unless ``tol`` is widened on purpose)."""
+        from circuitqp.certificate import certify_voltages, default_tol
+        if tol is None:
+            tol = default_tol(engine)
+        x, duals, cert = certify_voltages(self.qp, self.netlist.readout, voltages, reference_x=reference_x, tol=tol,
+                                          exact=self.method != "paper",
+                                          why_not="paper Hessian: the circuit's multipliers belong to its "
+                                                  "realized Hessian, not to H")
+        cert.meta.update({"engine": engine, "hessian": self.method, "qp": self.qp.name})
+        return Answer(x=x, duals=duals, certificate=cert)
 
     def summary(self) -> dict:
         """Counts and figures of merit for a one-line report."""
@@ -161,7 +187,7 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     arr.volts_per_unit = s
     P = sp.csr_matrix(zmap.P) if sp.issparse(zmap.P) else np.asarray(zmap.P)   # sparse: n x 2n, nnz ~ 2n
     nodes = [arr.node_name(k) for k in range(2 * arr.n)]
-    readout = Readout(nodes, P / s, zmap.o)
+    readout = Readout(nodes, P / s, zmap.o, duals=_dual_readout(qp, arr, s))
     nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
                         vin_override=vin_final)
     final_op = None
@@ -183,6 +209,38 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     return Design(qp=qp, netlist=nl, array=arr, readout_map=AffineMap(readout.matrix, readout.offset),
                   method=hessian, hessian_error=arr.hessian_error(), kappa=arr.kappa, volts_per_unit=s,
                   clamped_rows=clamped, config=config, dc_on=best_on)
+
+
+def _dual_readout(qp: QP, arr: ArrayProblem, s: float) -> dict:
+    """{group: Readout} of the original QP's multipliers from node voltages (array nodes and row centres): the
+    array's row multipliers (:func:`circuitqp.reductions.array_steps.row_multiplier_readout`, which undoes the
+    voltage scaling s, the row scaling and kappa) mapped through OneSidedRows' row selection
+    (:func:`circuitqp.reductions.qp_steps.original_multiplier_maps`)."""
+    from circuitqp.reductions.array_steps import row_multiplier_readout
+    from circuitqp.reductions.qp_steps import original_multiplier_maps
+    dnodes, M = row_multiplier_readout(arr, s)
+    out = {}
+    for g, Sel in original_multiplier_maps(qp, arr.row_origin).items():
+        D = sp.csr_matrix(Sel @ M)
+        used = np.unique(D.indices)                       # keep only the nodes the group reads
+        out[g] = Readout([dnodes[j] for j in used], D[:, used], np.zeros(D.shape[0]))
+    return out
+
+
+@dataclass
+class Answer:
+    """An answer read from circuit voltages: x (n,) in the QP's units, ``duals`` {"ineq" (p,), "eq" (q,), "lb"
+    (n,), "ub" (n,)} (convention of circuitqp.certificate) and its :class:`circuitqp.certificate.Certificate`."""
+
+    x: np.ndarray
+    duals: dict
+    certificate: object
+
+    def as_dict(self) -> dict:
+        """JSON-safe: x, duals and the certificate."""
+        return {"x": [float(v) for v in self.x], "duals": {k: [float(v) for v in np.asarray(d)]
+                                                            for k, d in self.duals.items()},
+                "certificate": self.certificate.as_dict()}
 
 
 def _scale_split_rows(arr: ArrayProblem) -> ArrayProblem:
@@ -228,20 +286,66 @@ def _guard_off_rows(arr: ArrayProblem, centre: np.ndarray, vin: np.ndarray, on: 
 
 
 def _nodeset(nl: Netlist, diode: dict, initial_on: dict | None = None, op=None) -> dict:
-    """Initial Newton guess for SPICE: the exact piecewise-linear operating point (``op``, the DCResult of ``nl``,
-    computed when None), with each conducting diode's cathode moved down by the Shockley forward drop
-    N*Vt*ln(1 + I/IS) at its ideal current (Vt at 300.15 K)."""
+    """SPICE starting point and diode-drop trim for ``nl`` at its exact piecewise-linear operating point ``op``
+    (the DCResult of ``nl``; computed when None). Returns the ``.nodeset`` map {node: V} and sets
+    ``nl.meta["diode_trim"]`` = {row source name: dV (V)}, which :func:`circuitqp.netlist.spice.write_spice` adds to
+    those sources' DC values (the IR keeps the ideal values, so the ideal engines are unchanged).
+
+    * Nodesets only on the two nodes of every diode (row centre = anode, cathode): anode at the PL voltage, cathode
+      at the PL voltage minus the Shockley drop N*Vt*ln(1 + I/IS) at the PL current (Vt at 300.15 K), so ngspice's
+      first diode evaluation is the answer's. Never on other nodes: ngspice replaces a nodeset node's matrix row by
+      ``V = nodeset`` during MODEINITJCT/INITFIX and picks its pivot order on that matrix; an equality-row centre's
+      true diagonal is exactly 0 (its negative resistor cancels the star), so the order is then kept with a zero
+      pivot and the iteration "converges" to a wrong point (3.2 % off on a 2-variable QP), and nodesets on the
+      variable nodes empty the centres' columns (singular matrix, gmin stepping).
+    * Trim: a conducting row's source is lowered by its diode's drop at the design current, so the Shockley circuit
+      has the ideal operating point (cathode = centre - drop, source - drop: the negative resistor carries the
+      ideal current). A diode whose cathode is not the plain two-element node (diode + negative-resistor G card to
+      a source node driven by one V card to ground) gets no trim."""
     from circuitqp.sim.dc import solve_dc
     if op is None:
         op = solve_dc(nl, check=False, initial_on=initial_on)   # warm start for the sparse active-set method
-    ns = {k: v for k, v in op.voltages.items() if k != "0"}
-    vt = 1.380649e-23 * 300.15 / 1.602176634e-19 * float(diode.get("N", 1.0))
-    IS = float(diode.get("IS", 1e-14))
+    at = {}
+    for c in nl.components:
+        for node in set(c.nodes):
+            at.setdefault(node, []).append(c)
+    vt = 1.380649e-23 * 300.15 / 1.602176634e-19
+    ns, trim = {}, {}
     for name, on in op.diode_on.items():
-        if on:
-            cathode = nl[name].nodes[1]
-            ns[cathode] = ns[cathode] - vt * np.log1p(max(op.currents[name], 0.0) / IS)
+        d = nl[name]
+        anode, cathode = d.nodes[0], d.nodes[1]
+        params = nl.models.get(d.model, ("D", diode))[1] if d.model else diode
+        n_vt = vt * float(params.get("N", 1.0))
+        IS = float(params.get("IS", 1e-14))
+        drop = n_vt * np.log1p(max(op.currents[name], 0.0) / IS) if on else 0.0
+        for node, v in ((anode, op.voltages[anode]), (cathode, op.voltages[cathode] - drop)):
+            if node != "0":
+                ns[node] = v
+        src = _row_source(at, d, cathode) if on else None
+        if src is not None and drop > 0:
+            trim[src.name] = -drop if src.nodes[1] == "0" else drop
+    nl.meta["diode_trim"] = trim
     return ns
+
+
+def _row_source(at: dict, diode, cathode: str):
+    """The V card driving the negative resistor behind ``diode``'s cathode, when the cathode node holds only the
+    diode and one self-controlled G card (cathode, s, cathode, s) whose far node s holds only that G card and one V
+    card between s and ground; else None."""
+    here = at.get(cathode, [])
+    if cathode == "0" or len(here) != 2:
+        return None
+    g = next((c for c in here if c is not diode), None)
+    if g is None or g.kind != "G" or len(g.nodes) != 4 or g.nodes[0] != cathode or tuple(g.nodes[2:]) != g.nodes[:2]:
+        return None
+    far = g.nodes[1]
+    there = at.get(far, [])
+    if far == "0" or len(there) != 2:
+        return None
+    v = next((c for c in there if c is not g), None)
+    if v is None or v.kind != "V" or v.wave is not None or "0" not in v.nodes or far not in v.nodes:
+        return None
+    return v
 
 
 def _row_offsets(arr: ArrayProblem, op, vin: np.ndarray) -> np.ndarray:

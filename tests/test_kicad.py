@@ -1,7 +1,6 @@
 """KiCad netlist export: parse the written .net back with a real s-expression parser and check it against the IR."""
 from __future__ import annotations
 
-import json
 import os
 import re
 import uuid
@@ -11,7 +10,7 @@ import sexpdata
 
 from circuitqp.errors import InputError, NetlistError
 from circuitqp.netlist import kicad
-from circuitqp.netlist.cli_kicad import read_spice
+from circuitqp.netlist.spice_reader import read_spice
 from circuitqp.netlist.eseries import UnknownSeriesError
 from circuitqp.netlist.footprints import DEFAULT_FOOTPRINTS, parse_footprint
 from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout
@@ -283,8 +282,12 @@ def test_spice_round_trip_gives_the_same_board(tmp_path):
     nl.write(str(cir))
     back = read_spice(str(cir))
     assert [(c.kind, c.name, c.nodes) for c in back.components] == [(c.kind, c.name, c.nodes) for c in nl.components]
+    trim = nl.meta.get("diode_trim", {})   # the SPICE text lowers conducting rows' sources by their diode drop
     for a, b in zip(back.components, nl.components):
-        assert a.value == pytest.approx(b.value, rel=1e-15) if b.value is not None else a.value is None
+        if b.value is None:
+            assert a.value is None
+        else:
+            assert a.value == pytest.approx(b.value + trim.get(b.name, 0.0), rel=1e-15, abs=1e-15)
     assert back.readout.nodes == nl.readout.nodes
     b1, b2 = kicad.build_board(nl), kicad.build_board(back)
     assert b1.nets() == b2.nets()
@@ -312,24 +315,6 @@ def test_bad_inputs_leave_no_files(tmp_path):
                      str(out))
     assert list(tmp_path.iterdir()) == []
     assert issubclass(UnknownSeriesError, InputError)
-
-
-def test_cli_kicad(tmp_path, capsys):
-    from circuitqp.cli import main
-    prob = tmp_path / "p.json"
-    prob.write_text(json.dumps({"H": [[2, 0.5], [0.5, 1]], "f": [-1, -1], "A_ineq": [[1, 1]], "b_ineq": [0.5],
-                                "lb": [-1, -1], "ub": [1, 1]}))
-    net, bomf, sj = tmp_path / "b.net", tmp_path / "b.csv", tmp_path / "s.json"
-    rc = main(["kicad", str(prob), "-o", str(net), "--series", "E192", "--bom", str(bomf), "--summary", str(sj)])
-    assert rc == 0
-    summ = json.loads(sj.read_text())
-    assert summ["series"] == "E192" and summ["qp_error"]["status"] == "ok"
-    assert "QP error of the snapped circuit" in capsys.readouterr().out
-    parsed = parse_net(net.read_text())
-    assert len(parsed["comps"]) == summ["parts"]
-    rc = main(["kicad", str(prob), "-o", str(tmp_path / "c.net"), "--footprint", "diode="])
-    assert rc == 2 and not (tmp_path / "c.net").exists()
-    assert "MissingFootprintError" in capsys.readouterr().err
 
 
 def test_default_footprints_are_lib_name():

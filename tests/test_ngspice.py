@@ -23,10 +23,10 @@ def test_mav_netlists_through_ngspice_op(make, hessian):
     x = design.netlist.readout.apply(v)
     ref = solve_reference(qp)
     ideal = design.solve_ideal()
-    # ngspice agrees with the exact piecewise-linear solve up to the near-ideal diode drop
-    assert rel_err(x, ideal) < 1e-3
+    # ngspice agrees with the exact piecewise-linear solve (the diode drop is trimmed out of the row sources)
+    assert rel_err(x, ideal) < 1e-6
     if hessian == "exact":
-        assert rel_err(x, ref.x) < 1e-3
+        assert rel_err(x, ref.x) < 1e-6
 
 
 def test_ngspice_reads_back_the_ir_counts():
@@ -80,23 +80,39 @@ def test_ngspice_repeated_runs_release_circuits():
     assert list(ng.plot_names) == before
 
 
-def test_200_random_qps_through_ngspice_at_least_30_within_1e3(acceptance_set):
-    """Acceptance of issue 2: the 200 seeded QPs, exported and solved by ngspice .op."""
+def test_200_random_qps_through_stock_ngspice_within_1e5(acceptance_set):
+    """Acceptance of issues 2 and 10: the 200 seeded QPs, each deck as written, run by stock ``ngspice -b``
+    (binary rawfile, full precision): every realizable one solved and within 1e-5 of casadi; the in-process
+    library gives the same voltages on the same decks."""
+    import importlib.util
+    import os
+    import shutil
     from circuitqp.errors import CircuitQPError
-    errs, failed = [], []
-    for qp, ref, design in acceptance_set:
-        if isinstance(design, Exception):
-            continue
+    from circuitqp.netlist.spice import write_spice
+    if shutil.which("ngspice") is None:
+        pytest.skip("the ngspice program is not installed")
+    spec = importlib.util.spec_from_file_location(
+        "ngspice_accuracy", os.path.join(os.path.dirname(__file__), "..", "tools", "ngspice_accuracy.py"))
+    acc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(acc)
+    errs, failed, agree = [], [], []
+    designs = [(qp, ref, d) for qp, ref, d in acceptance_set if not isinstance(d, Exception)]
+    for k, (qp, ref, design) in enumerate(designs):
         try:
-            x = design.netlist.readout.apply(ngspice.run_op(design.netlist, timeout=20))
+            volts, _ = acc.stock_op(write_spice(design.netlist), timeout=20)
         except CircuitQPError as exc:
             failed.append(f"{qp.name}: {exc}")
             continue
-        errs.append(rel_err(x, ref.x))
+        errs.append(rel_err(design.netlist.readout.apply(volts), ref.x))
+        if k % 10 == 0:
+            lib = ngspice.run_op(design.netlist, timeout=20)
+            agree.append(max(abs(lib[n] - volts[n]) for n in volts))
     errs = np.array(errs)
-    within = int((errs < 1e-3).sum())
-    print(f"ngspice: {errs.size} solved, {len(failed)} failed, {within} within 1e-3, median {np.median(errs):.3g}")
-    assert within >= 30, (within, failed[:3])
+    print(f"stock ngspice -b: {errs.size} solved, {len(failed)} failed, median {np.median(errs):.3g}, "
+          f"p90 {np.quantile(errs, 0.9):.3g}, max {errs.max():.3g}, within 1e-6: {int((errs <= 1e-6).sum())}")
+    assert len(designs) >= 180 and not failed, failed[:3]
+    assert errs.max() <= 1e-5, (errs.max(), int(np.argmax(errs)))
+    assert max(agree) <= 1e-9
 
 
 def test_pyspice_circuit_has_the_ir_elements_and_solves_the_same():

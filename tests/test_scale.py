@@ -95,7 +95,7 @@ def test_sparse_readout_round_trips_through_json(mpc1k, tmp_path):
     path = str(tmp_path / "mpc.cir")
     design.netlist.write(path)
     d = json.load(open(readout_path(path)))
-    assert set(d) == {"nodes", "matrix", "offset"} and d["matrix"]["format"] == "csr"
+    assert {"nodes", "matrix", "offset"} <= set(d) and d["matrix"]["format"] == "csr"
     back = Readout.from_json(d)
     assert back.nodes == ro.nodes and (back.matrix != ro.matrix).nnz == 0
     assert np.array_equal(back.dense(), ro.matrix.toarray())

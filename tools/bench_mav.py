@@ -4,7 +4,10 @@ real-time factor (flight seconds per wall second). Measures, never asserts.
 
     .venv/bin/python tools/bench_mav.py [--runs 3] [--duration 20] [--rate 1000] [--backend analog-model] [--json]
 
-With --json the last output line is one JSON object.
+``--backend analog-circuit`` flies one fixed board per run (board seed = run index, ``circuitqp.board``); the
+JSON then also has the board's counters of the last run (closed-form steps, model cache hits/misses, engine
+windows) and the load average, because the machine is shared. With --json the last output line is one JSON
+object.
 """
 from __future__ import annotations
 
@@ -33,10 +36,14 @@ def main(argv=None) -> int:
     bnd = accel_bounds(sc.params)
     budget = TimingModel().check_rate(a.rate, a.backend)["total"]
 
+    last = {}
+
     def once(seed):
         be = make_backend(a.backend, ranges=bnd.mu_max - bnd.mu_min, seed=seed)
         t0 = time.perf_counter()
         res = simulate(sc, a.rate, be, budget)
+        if hasattr(be, "board"):
+            last["board_counters"] = dict(be.board.counters)
         return time.perf_counter() - t0, res.summary
 
     t_warm, _ = once(0)                         # JIT compile / cache load, casadi setup
@@ -51,7 +58,12 @@ def main(argv=None) -> int:
            "runs": len(walls), "wall_s": walls, "median_wall_s": med, "median_loop_wall_s": statistics.median(loops),
            "real_time_factor": a.duration / med, "mean_qp_solve_us": 1e6 * statistics.median(solves),
            "control_steps": int(round(a.duration * a.rate)), "first_run_wall_s": t_warm, "numba": HAVE_NUMBA,
-           "python": platform.python_version(), "machine": platform.machine()}
+           "python": platform.python_version(), "machine": platform.machine(), **last}
+    try:
+        import os
+        out["load_average"] = list(os.getloadavg())
+    except OSError:  # pragma: no cover
+        pass
     print(f"{a.duration:g} s flight, {a.rate:g} Hz, {a.backend}: median {med:.3f} s over {len(walls)} runs "
           f"-> {out['real_time_factor']:.1f}x real time (QP solve {out['mean_qp_solve_us']:.1f} us/step)")
     if a.json:

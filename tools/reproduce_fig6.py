@@ -7,6 +7,7 @@ solution, for the "prototype" (CALIBRATED) and "improved" crosstalk presets.
     .venv/bin/python tools/reproduce_fig6.py --validate 3       # + evaluator vs native transient on flight steps
     .venv/bin/python tools/reproduce_fig6.py --calibrate [--target 4.5]     # refit the prototype's c_agg
 
+A thin wrapper of :func:`circuitqp.analysis.fig6.reproduce` / :func:`~circuitqp.analysis.fig6.figure_png`.
 With --json the LAST stdout line is one JSON object:
     {"rms_error_pct_range": {"prototype": ..., "improved": ...}, "rms_error_mps2": {...}, ...}
 """
@@ -16,60 +17,12 @@ import argparse
 import json
 import os
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from circuitqp.analysis import crosstalk as xt  # noqa: E402
 from circuitqp.analysis import fig6  # noqa: E402
 from circuitqp.errors import InputError  # noqa: E402
-
-
-def plot(results: dict, path: str) -> None:
-    """Figure: per preset a column with (a) position vs reference, (b) mu_qp analog vs digital, (c) error."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    names = list(results)
-    fig, axes = plt.subplots(3, len(names), figsize=(6.2 * len(names), 9.0), sharex=True, squeeze=False)
-    col = ["tab:red", "tab:green", "tab:blue"]
-    lab = "xyz"
-    for c, name in enumerate(names):
-        r = results[name]
-        m = r.metrics
-        ax = axes[0, c]
-        for j in range(3):
-            ax.plot(r.t, r.r[:, j], color=col[j], lw=1.2, label=f"$r_{lab[j]}$")
-            ax.plot(r.t, r.r_ref[:, j], color=col[j], lw=0.8, ls="--")
-        ax.set_ylabel("position [m]")
-        ax.set_title(f"{name}: c_agg = {m['c_agg_F'] * 1e12:.3g} pF, c_adj = {m['c_adj_F'] * 1e12:.3g} pF")
-        ax.legend(loc="upper right", fontsize=8, ncol=3)
-        ax = axes[1, c]
-        for j in range(3):
-            ax.plot(r.t, r.mu_qp_analog[:, j], color=col[j], lw=0.4, alpha=0.45, label=f"analog $\\mu_{{qp,{lab[j]}}}$")
-        for j in range(3):
-            ax.plot(r.t, r.mu_qp_digital[:, j], color=col[j], lw=1.3, ls="-", label=f"digital $\\mu_{{qp,{lab[j]}}}$")
-            ax.plot(r.t, r.mu_qp_digital[:, j], color="k", lw=0.5, ls="-")
-        ax.set_ylabel(r"$\mu_{qp}$ [m/s$^2$]")
-        ax.legend(loc="upper right", fontsize=7, ncol=2)
-        ax = axes[2, c]
-        err = r.mu_qp_analog - r.mu_qp_digital
-        for j in range(3):
-            ax.plot(r.t, err[:, j], color=col[j], lw=0.4, alpha=0.7,
-                    label=f"{lab[j]}: RMS {m['rms_error_xyz_mps2'][j]:.3f} m/s$^2$")
-        ax.set_ylabel(r"analog $-$ digital [m/s$^2$]")
-        ax.set_xlabel("t [s]")
-        ax.set_title(f"RMS {m['rms_error_mps2']:.3f} m/s$^2$ = {m['rms_error_pct_range']:.2f} % of the "
-                     f"{m['output_range_mps2']:.0f} m/s$^2$ output range", fontsize=9)
-        ax.legend(loc="upper right", fontsize=7)
-    fig.suptitle("Fig. 6 reproduction: saturation-only filter, analog (crosstalk model) vs digital (daqp)")
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".part.png"
-    fig.savefig(tmp, dpi=110)             # atomic: never a half-written figure
-    os.replace(tmp, path)
-    plt.close(fig)
 
 
 def main(argv=None) -> int:
@@ -97,39 +50,15 @@ def main(argv=None) -> int:
             print(json.dumps(out))
             return 0
         names = [s.strip() for s in a.presets.split(",") if s.strip()]
-        presets = [xt.get_preset(n) for n in names]
-        t0 = time.perf_counter()
-        circ = xt.saturation_circuit(h=cfg.H_qp, full_scale=cfg.full_scale)
-        results = {}
-        for p in presets:
-            results[p.name] = fig6.fly(p, cfg, circ=circ, check=not a.no_flip_check)
-            m = results[p.name].metrics
-            print(f"{p.name:10s} RMS {m['rms_error_mps2']:.4f} m/s^2 = {m['rms_error_pct_range']:.3f} % of range "
-                  f"(x/y/z {', '.join(f'{v:.3f}' for v in m['rms_error_xyz_mps2'])} m/s^2), flip-risk steps "
-                  f"{m['flip_risk_steps']}/{m['steps']}, {m['wall_s']:.1f} s", file=sys.stderr)
         if a.out:
-            plot(results, a.out)
-        summary = {
-            "rms_error_pct_range": {k: r.metrics["rms_error_pct_range"] for k, r in results.items()},
-            "rms_error_mps2": {k: r.metrics["rms_error_mps2"] for k, r in results.items()},
-            "rms_error_xyz_mps2": {k: r.metrics["rms_error_xyz_mps2"] for k, r in results.items()},
-            "flip_risk_steps": {k: r.metrics["flip_risk_steps"] for k, r in results.items()},
-            "rms_error_unflagged_mps2": {k: r.metrics["rms_error_unflagged_mps2"] for k, r in results.items()},
-            "c_agg_F": {k: r.metrics["c_agg_F"] for k, r in results.items()},
-            "output_range_mps2": circ.output_range, "volts_per_unit_alpha": circ.alpha,
-            "steps": int(round(cfg.duration * cfg.rate_hz)), "duration_s": cfg.duration, "seed": cfg.seed,
-            "rate_hz": cfg.rate_hz, "figure": a.out or None, "wall_s": time.perf_counter() - t0,
-            "calibration": "prototype c_agg CALIBRATED to the paper's 4-5 % (target 4.5 %); see docs/fig6.md",
-        }
-        if a.validate > 0:
-            summary["validation"] = {}
-            for p in presets:
-                v = fig6.validate_steps(results[p.name], p, circ, n_each=a.validate, seed=a.seed,
-                                        log=lambda s: print(s, file=sys.stderr))
-                summary["validation"][p.name] = v
-                print(f"{p.name:10s} evaluator vs native transient: max |diff| flagged "
-                      f"{v['flagged_max_abs_diff_mps2']}, unflagged {v['unflagged_max_abs_diff_mps2']} m/s^2",
-                      file=sys.stderr)
+            from circuitqp.fileio import check_output_file
+            check_output_file(a.out, "--out", create_parent=True)
+        summary, results = fig6.reproduce(cfg, names, check=not a.no_flip_check, validate=a.validate,
+                                          log=lambda s: print(s, file=sys.stderr))
+        summary["figure"] = a.out or None
+        if a.out:
+            from circuitqp.fileio import atomic_write_many
+            atomic_write_many({a.out: fig6.figure_png(results)})
         if a.json:
             print(json.dumps(summary))
         else:

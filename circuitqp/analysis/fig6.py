@@ -289,3 +289,92 @@ class _time_limit:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, self.old)
         return False
+
+
+# ------------------------------------------------------------------------------------------------ reproduction
+def reproduce(cfg: Fig6Config | None = None, presets=("prototype", "improved"), check: bool = True,
+              validate: int = 0, log=None) -> tuple:
+    """Fly every crosstalk preset through the Fig. 6 steps; returns (summary dict, {preset: Fig6Result}).
+
+    summary: RMS error of mu_qp per preset (m/s^2 and % of the output range, per axis), flip-risk steps, c_agg (F),
+    output range (m/s^2), steps, duration (s), seed, rate (Hz), wall time (s); with ``validate`` N > 0 also the
+    evaluator-vs-native-transient check on N flagged and N unflagged steps per flight. ``log(str)`` gets
+    progress lines. Raises the InputError family for bad presets or configuration."""
+    cfg = (cfg or Fig6Config()).validate()
+    log = log or (lambda s: None)
+    names = [p.strip() if isinstance(p, str) else p for p in presets]
+    presets = [xt.get_preset(n) if isinstance(n, str) else n for n in names if n != ""]
+    t0 = time.perf_counter()
+    circ = xt.saturation_circuit(h=cfg.H_qp, full_scale=cfg.full_scale)
+    results = {}
+    for p in presets:
+        results[p.name] = fly(p, cfg, circ=circ, check=check)
+        m = results[p.name].metrics
+        log(f"{p.name:10s} RMS {m['rms_error_mps2']:.4f} m/s^2 = {m['rms_error_pct_range']:.3f} % of range "
+            f"(x/y/z {', '.join(f'{v:.3f}' for v in m['rms_error_xyz_mps2'])} m/s^2), flip-risk steps "
+            f"{m['flip_risk_steps']}/{m['steps']}, {m['wall_s']:.1f} s")
+    summary = {
+        "rms_error_pct_range": {k: r.metrics["rms_error_pct_range"] for k, r in results.items()},
+        "rms_error_mps2": {k: r.metrics["rms_error_mps2"] for k, r in results.items()},
+        "rms_error_xyz_mps2": {k: r.metrics["rms_error_xyz_mps2"] for k, r in results.items()},
+        "flip_risk_steps": {k: r.metrics["flip_risk_steps"] for k, r in results.items()},
+        "rms_error_unflagged_mps2": {k: r.metrics["rms_error_unflagged_mps2"] for k, r in results.items()},
+        "c_agg_F": {k: r.metrics["c_agg_F"] for k, r in results.items()},
+        "output_range_mps2": circ.output_range, "volts_per_unit_alpha": circ.alpha,
+        "steps": int(round(cfg.duration * cfg.rate_hz)), "duration_s": cfg.duration, "seed": cfg.seed,
+        "rate_hz": cfg.rate_hz, "wall_s": time.perf_counter() - t0,
+        "calibration": "prototype c_agg CALIBRATED to the paper's 4-5 % (target 4.5 %); see docs/fig6.md",
+    }
+    if validate > 0:
+        summary["validation"] = {}
+        for p in presets:
+            v = validate_steps(results[p.name], p, circ, n_each=validate, seed=cfg.seed, log=log)
+            summary["validation"][p.name] = v
+            log(f"{p.name:10s} evaluator vs native transient: max |diff| flagged "
+                f"{v['flagged_max_abs_diff_mps2']}, unflagged {v['unflagged_max_abs_diff_mps2']} m/s^2")
+    return summary, results
+
+
+def figure_png(results: dict, dpi: int = 110) -> bytes:
+    """PNG bytes of the Fig. 6 figure: per preset a column with (a) position vs reference, (b) mu_qp analog vs
+    digital, (c) their difference (m/s^2)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from circuitqp.fileio import figure_png as _png
+    names = list(results)
+    fig, axes = plt.subplots(3, len(names), figsize=(6.2 * len(names), 9.0), sharex=True, squeeze=False)
+    col = ["tab:red", "tab:green", "tab:blue"]
+    lab = "xyz"
+    for c, name in enumerate(names):
+        r = results[name]
+        m = r.metrics
+        ax = axes[0, c]
+        for j in range(3):
+            ax.plot(r.t, r.r[:, j], color=col[j], lw=1.2, label=f"$r_{lab[j]}$")
+            ax.plot(r.t, r.r_ref[:, j], color=col[j], lw=0.8, ls="--")
+        ax.set_ylabel("position [m]")
+        ax.set_title(f"{name}: c_agg = {m['c_agg_F'] * 1e12:.3g} pF, c_adj = {m['c_adj_F'] * 1e12:.3g} pF")
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
+        ax = axes[1, c]
+        for j in range(3):
+            ax.plot(r.t, r.mu_qp_analog[:, j], color=col[j], lw=0.4, alpha=0.45, label=f"analog $\\mu_{{qp,{lab[j]}}}$")
+        for j in range(3):
+            ax.plot(r.t, r.mu_qp_digital[:, j], color=col[j], lw=1.3, ls="-", label=f"digital $\\mu_{{qp,{lab[j]}}}$")
+            ax.plot(r.t, r.mu_qp_digital[:, j], color="k", lw=0.5, ls="-")
+        ax.set_ylabel(r"$\mu_{qp}$ [m/s$^2$]")
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+        ax = axes[2, c]
+        err = r.mu_qp_analog - r.mu_qp_digital
+        for j in range(3):
+            ax.plot(r.t, err[:, j], color=col[j], lw=0.4, alpha=0.7,
+                    label=f"{lab[j]}: RMS {m['rms_error_xyz_mps2'][j]:.3f} m/s$^2$")
+        ax.set_ylabel(r"analog $-$ digital [m/s$^2$]")
+        ax.set_xlabel("t [s]")
+        ax.set_title(f"RMS {m['rms_error_mps2']:.3f} m/s$^2$ = {m['rms_error_pct_range']:.2f} % of the "
+                     f"{m['output_range_mps2']:.0f} m/s$^2$ output range", fontsize=9)
+        ax.legend(loc="upper right", fontsize=7)
+    fig.suptitle("Fig. 6 reproduction: saturation-only filter, analog (crosstalk model) vs digital (daqp)")
+    fig.tight_layout()
+    return _png(fig, dpi=dpi)

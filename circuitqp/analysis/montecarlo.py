@@ -22,10 +22,10 @@ samples already present are skipped, a header with a different configuration is 
 Schedulers: ``None`` (default) starts a ``LocalCluster`` with one single-threaded worker process per core;
 ``"tcp://HOST:PORT"`` connects to an existing cluster (unreachable -> :class:`SchedulerError` within ``timeout``
 seconds, before any sample runs); ``"inline"`` evaluates in this process (no dask; debugging and small runs).
+Command line: ``circuitqp montecarlo`` (:mod:`circuitqp.cli.montecarlo`).
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import logging
@@ -64,6 +64,8 @@ class SweepProblem:
     out_range: np.ndarray | None = None
     name: str = "qp"
     x_nominal: np.ndarray | None = None
+    qp: object = None                     # the QP each sample's answer is certified against (None: no certificate)
+    cert_tol: object = None               # certificate tolerance (float or {condition: float}); None = "montecarlo"
 
 
 def prepare(problem, design=None) -> SweepProblem:
@@ -101,7 +103,7 @@ def prepare(problem, design=None) -> SweepProblem:
         name = qp.name
     else:
         x_ref, name = x_nom, nl.title
-    return SweepProblem(nl, x_ref, rng, name, x_nom)
+    return SweepProblem(nl, x_ref, rng, name, x_nom, qp=qp)
 
 
 # ------------------------------------------------------------------------------------------------ one sample
@@ -143,8 +145,11 @@ def evaluate_sample(problem: SweepProblem, variations, seed: int, index: int, in
             raise CircuitQPError("non-finite readout")
         rec.update(ok=True, x=[float(v) for v in x], err=[float(v) for v in x - x_ref],
                    active=sorted(int(c.meta.get("row", -1)) for c in nl.by_kind("D") if dc.diode_on.get(c.name)))
+        rec.update(V.sample_certificate(problem.qp, nl, dc.voltages, x, x_ref, problem.cert_tol,
+                                        moved_inputs=input_spread > 0))
     except CircuitQPError as e:   # an inconsistent sample circuit (e.g. no diode state) is a result, not a crash
-        rec.update(ok=False, error=f"{type(e).__name__}: {e}", x=None, err=None, active=None)
+        rec.update(ok=False, error=f"{type(e).__name__}: {e}", x=None, err=None, active=None,
+                   certified=False if problem.qp is not None else None, certificate=None)
         nl = None
     if dynamic is not None:
         from circuitqp.analysis.dynamic import DynamicConfig, evaluate_dynamic
@@ -172,6 +177,7 @@ def _config(problem: SweepProblem, vs, seed, input_spread, dynamic=None) -> dict
             "out_range": None if problem.out_range is None else
             [None if not np.isfinite(v) else float(v) for v in problem.out_range],
             "evaluator": "solve_dc (exact PL DC, ideal diodes)",
+            "certificate_tol": V.certificate_tol(problem.cert_tol) if problem.qp is not None else None,
             "dynamic": None if dynamic is None else dynamic.to_json()}
 
 
@@ -244,14 +250,33 @@ class SweepResult:
     new: int = 0
     elapsed_s: float = 0.0
 
-    def errors(self) -> np.ndarray:
-        """Errors x - x_ref (m, n) of the successful samples, in index order."""
-        return np.array([r["err"] for r in self.records if r["ok"]], float)
+    def errors(self, certified_only: bool = False) -> np.ndarray:
+        """Errors x - x_ref (m, n) of the successful samples (only those that passed their certificate when
+        ``certified_only``), in index order."""
+        return np.array([r["err"] for r in self.records if r["ok"] and (not certified_only or r.get("certified"))],
+                        float)
+
+    def summary(self) -> dict:
+        """Counts: samples, ok (DC solved), certified / failed_certificate (samples whose answer failed its KKT
+        certificate against the QP: flagged, never averaged in silently), uncertified (no QP, moved inputs, or an
+        old file), and the worst certificate figures over the solved samples."""
+        recs = self.records
+        out = {"samples": len(recs), "ok": sum(bool(r.get("ok")) for r in recs),
+               "certified": sum(r.get("certified") is True for r in recs),
+               "failed_certificate": sum(r.get("certified") is False for r in recs),
+               "uncertified": sum(r.get("certified") is None for r in recs)}
+        figs = [r["certificate"] for r in recs if r.get("certificate")]
+        for k in ("primal_infeasibility", "stationarity", "dual_infeasibility", "complementarity", "rel_error"):
+            vals = [float(f[k]) for f in figs if isinstance(f.get(k), (int, float))]
+            out[f"max_{k}"] = max(vals) if vals else None
+        out["failed_indices"] = [int(r["index"]) for r in recs if r.get("certified") is False][:100]
+        return out
 
 
 def run_sweep(problem, variations, samples: int, out: str, seed: int = 0, scheduler=None,
               n_workers: int | None = None, chunk: int | None = None, input_spread: float = 0.0,
-              progress: bool = True, timeout: float = 5.0, design=None, client=None, dynamic=None) -> SweepResult:
+              progress: bool = True, timeout: float = 5.0, design=None, client=None, dynamic=None,
+              cert_tol=None) -> SweepResult:
     """Monte Carlo of ``samples`` samples into the JSONL file ``out`` (resumes an existing one).
 
     problem: QP / Design / Netlist / SweepProblem; variations: list of specs (see variations.parse_variations);
@@ -259,8 +284,10 @@ def run_sweep(problem, variations, samples: int, out: str, seed: int = 0, schedu
     or "inline"; client: an open distributed.Client to reuse (overrides scheduler); design: Design or Netlist
     for a QP problem; chunk: samples per dask task (default ~ samples / (8 workers)); input_spread: relative spread of
     the row inputs (0 = fixed operating point); dynamic: DynamicConfig / dict (op-amp realization, stability and
-    settling on the first ``dynamic.samples`` samples; needed by the realized-stage sources). All inputs are
-    checked before any sample runs."""
+    settling on the first ``dynamic.samples`` samples; needed by the realized-stage sources); cert_tol: tolerance
+    of each sample's KKT certificate against the QP (float or {condition: float}; None = 1e-2, the "montecarlo"
+    default: a sample off by more than component tolerances explain is flagged ``certified: false`` and counted in
+    :meth:`SweepResult.summary`). All inputs are checked before any sample runs."""
     t0 = time.perf_counter()
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples <= 0:
         raise SweepError(f"samples {samples!r} must be a positive integer")
@@ -276,6 +303,10 @@ def run_sweep(problem, variations, samples: int, out: str, seed: int = 0, schedu
     if not os.path.isdir(d):
         raise SweepError(f"output folder {d} does not exist")
     prob = prepare(problem, design)
+    if cert_tol is not None:
+        import dataclasses
+        V.certificate_tol(cert_tol)                   # validates (InputError naming the condition)
+        prob = dataclasses.replace(prob, cert_tol=cert_tol)
     vs = V.validate_all(prob.netlist, variations)
     dyn = None
     if dynamic is not None:
@@ -343,38 +374,3 @@ def _execute(client, payload, chunks):
     futs = [client.submit(_run_chunk, pf, c, pure=False) for c in chunks]
     for fut in as_completed(futs):
         yield fut.result()
-
-
-# ------------------------------------------------------------------------------------------------ CLI
-def main(argv=None) -> int:
-    """``python -m circuitqp.analysis.montecarlo PROBLEM --samples N --out FILE [--var JSON ...]``."""
-    ap = argparse.ArgumentParser(prog="python -m circuitqp.analysis.montecarlo")
-    ap.add_argument("problem")
-    ap.add_argument("--samples", type=int, default=1000)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--var", action="append", default=[], help='variation spec JSON, e.g. {"name":"resistor_tol"}')
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--scheduler", default=None)
-    ap.add_argument("--workers", type=int, default=None)
-    ap.add_argument("--chunk", type=int, default=None)
-    ap.add_argument("--input-spread", type=float, default=0.0)
-    ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
-    from circuitqp.io import load_problem
-    try:
-        specs = [json.loads(s) for s in a.var] or [{"name": "resistor_tol", "tol_pct": 1.0}]
-        res = run_sweep(load_problem(a.problem), specs, a.samples, a.out, seed=a.seed, scheduler=a.scheduler,
-                        n_workers=a.workers, chunk=a.chunk, input_spread=a.input_spread, progress=not a.no_progress)
-    except json.JSONDecodeError as e:
-        print(f"error: --var is not JSON: {e}", file=sys.stderr)
-        return 2
-    except CircuitQPError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return e.exit_code
-    print(json.dumps({"samples": len(res.records), "new": res.new, "elapsed_s": round(res.elapsed_s, 3),
-                      "out": res.path}))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

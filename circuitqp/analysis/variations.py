@@ -634,3 +634,24 @@ def measure(voltages: dict, nl: Netlist, variations) -> np.ndarray:
     for var in parse_variations(variations):
         v = var.measure(v, nl.readout.nodes)
     return nl.readout.apply(v)
+
+
+def certificate_tol(tol=None) -> dict:
+    """Per-condition certificate tolerances of a Monte Carlo sample (None: the "montecarlo" default, 1e-2)."""
+    from circuitqp.certificate import _tol_dict, default_tol
+    return default_tol("montecarlo") if tol is None else _tol_dict(tol)
+
+
+def sample_certificate(qp, nl: Netlist, voltages: dict, x, x_ref, tol=None, moved_inputs: bool = False) -> dict:
+    """Record fields ``certified`` (bool, or None when not computed) and ``certificate`` (its ``as_dict()`` or
+    None) of one varied sample: the answer ``x`` (n,) as measured (after ADC quantization), the multipliers from
+    the nominal readout's dual map on the sample's raw node voltages (V), certified against ``qp`` with
+    reference ``x_ref``. Not computed without a QP, or when the sample moved the row inputs (it then answers
+    another QP than ``qp``)."""
+    from circuitqp.certificate import certify_voltages
+    if qp is None or moved_inputs:
+        return {"certified": None, "certificate": None}
+    _, _, cert = certify_voltages(qp, nl.readout, voltages, x=x, reference_x=x_ref, tol=certificate_tol(tol))
+    d = cert.as_dict()
+    d["failures"] = d["failures"][:5]
+    return {"certified": bool(cert.ok), "certificate": d}

@@ -10,7 +10,10 @@ both). ``info["status"]`` is ``"optimal"`` or ``"infeasible"`` (the loop then ap
                     (diagonal H, dense (K+1) x 4 rows) and called through one packed-parameter casadi Function.
 * ``analog-model``  the exact steady state plus the default analog error model (below).
 * ``analog-ideal``  the synthesized circuit's exact steady state (``circuitqp.synth``; thin, needs that module).
-* ``analog-circuit``the native transient per control step (needs the transient engine; thin).
+* ``analog-circuit``one fixed board in the loop (:class:`BoardCircuitBackend`, ``circuitqp.board``): codes
+                    restamped per step, transient from the previous state until settled, ADC at the sample
+                    instant. :class:`AnalogCircuitBackend` (re-synthesizes and realizes every step) stays as the
+                    legacy per-step-synthesis reference.
 
 Default analog error model (until the fitted model from the error-model issue lands): additive Gaussian error on
 each output mu_qp,j with standard deviation ``sigma_pct`` % of that output's range (the acceleration-box width
@@ -312,6 +315,90 @@ class AnalogCircuitBackend(QPBackend):
         return BackendResult(x=x[:q.n], latency_s=self.settle_s, info=info)
 
 
+class BoardCircuitBackend(QPBackend):
+    """``analog-circuit``: one fixed board (:class:`circuitqp.board.model.Board`, part tolerances drawn once from
+    ``board_seed``) in the loop. Per solve the firmware map turns the QP into rheostat and DAC codes, only the
+    changed values are restamped, and the board's transient runs from the previous step's state until the ADC
+    nets settle to one ADC LSB or the ADC sample instant ``sample_s`` (s after the update); the ADC reads there.
+    ``latency_s`` = the board's interface time (digipot SPI + DAC I2C + ADC, :func:`circuitqp.board.timing.
+    interface_times`) + the simulated settling (``sample_s`` when not settled). The MCU checks the answer: a row
+    violated by more than ``check_tol`` (m/s^2, rows scaled to unit mu_qp gradient) makes the status "infeasible"
+    (the loop's relaxed fallback), an unstable step "unstable". ``info``: settling_time_s, stable, violation,
+    clamped rows, x_exact (unquantized readout)."""
+
+    name = "analog-circuit"
+
+    def __init__(self, board_seed: int = 0, sample_s: float = 5e-4, config=None, settle_stop: bool = True,
+                 window_s: float = 20e-6, check_tol: float = 0.5):
+        from circuitqp.board.model import Board, BoardConfig
+        from circuitqp.board.timing import interface_times
+        if not (np.isfinite(sample_s) and sample_s > 0):
+            raise InputError(f"analog-circuit: sample_s = {sample_s!r} must be > 0 s")
+        self.cfg = config or BoardConfig()
+        self.board = Board(self.cfg, seed=board_seed, window_s=window_s)
+        self.board_seed, self.sample_s, self.settle_stop = int(board_seed), float(sample_s), bool(settle_stop)
+        if not (np.isfinite(check_tol) and check_tol > 0):
+            raise InputError(f"analog-circuit: check_tol = {check_tol!r} must be > 0 m/s^2")
+        self.check_tol = float(check_tol)
+        self._iface = interface_times(self.cfg)
+        self._prev_codes = None
+        self._A = self._b = None
+
+    def describe(self) -> dict:
+        return {"name": self.name, "board_seed": self.board_seed, "sample_s": self.sample_s,
+                "settle_stop": self.settle_stop, "n_obstacles": self.cfg.n_obstacles,
+                "digipot": self.cfg.pot.part, "dac": self.cfg.dac.part, "adc": self.cfg.adc.part,
+                "op_amp": self.cfg.part, "diodes": self.cfg.diodes}
+
+    def _rows(self, qp):
+        if isinstance(qp, FilterData):
+            from circuitqp.board.model import BOX_ROWS
+            nd = qp.A.shape[0]
+            if self._A is None or self._A.shape[0] != nd + 7:
+                self._A = np.zeros((nd + 7, 4))
+                self._b = np.zeros(nd + 7)
+                for r, (j, sg) in enumerate(BOX_ROWS):
+                    self._A[nd + r, j] = sg
+                self._box = np.array([j for j, _ in BOX_ROWS])
+                self._sg = np.array([sg for _, sg in BOX_ROWS], float)
+            A, b = self._A, self._b
+            A[:nd] = qp.A
+            b[:nd] = qp.b
+            bound = np.where(self._sg > 0, qp.ub[self._box], -qp.lb[self._box])
+            if not np.all(np.isfinite(bound)):
+                j = int(self._box[np.flatnonzero(~np.isfinite(bound))[0]])
+                raise InputError(f"analog-circuit: variable {j} needs finite bounds (the board has box rows)")
+            b[nd:] = bound
+            return qp.h, A, b
+        h, f, A, b, lb, ub = _dense(qp)
+        if np.any(f != 0):
+            raise InputError("analog-circuit: the board realizes f = 0 only")
+        return h, A, b
+
+    def solve(self, qp) -> BackendResult:
+        t0 = time.perf_counter()
+        h, A, b = self._rows(qp)
+        prog = self.board.program(h, A, b)
+        r = self.board.step(prog, self.sample_s, settle_stop=self.settle_stop)
+        n_pots = prog.codes.size if self._prev_codes is None else int(np.count_nonzero(prog.codes != self._prev_codes))
+        self._prev_codes = prog.codes
+        ts = r["settling_time_s"]
+        lat = self._iface.step_s(n_pots) + (self.sample_s if ts is None else ts)
+        x = np.asarray(r["x"], float)
+        # the MCU's check of the answer (the board cannot say "infeasible"): the largest row violation, each row
+        # scaled to a unit mu_qp gradient (m/s^2); above check_tol the loop takes its documented fallback
+        nrm = np.linalg.norm(A[:, :3], axis=1)
+        nrm = np.where(nrm > 0, nrm, 1.0)
+        viol = float(np.max((A @ x - b) / nrm))
+        status = "optimal" if r["stable"] else "unstable"
+        if status == "optimal" and viol > self.check_tol:
+            status = "infeasible"
+        info = {"status": status, "violation": viol, "settling_time_s": ts, "stable": r["stable"], "clamped": prog.clamped,
+                "message": r.get("message", ""),
+                "x_exact": r["x_exact"], "pots_written": n_pots, "wall_s": time.perf_counter() - t0}
+        return BackendResult(x=x, latency_s=lat, info=info)
+
+
 def make_backend(name: str, *, ranges=None, sigma_pct: float = 1.0, bias_pct=0.0, latency_s: float = 0.0,
                  seed: int = 0, n_obstacles: int = 4) -> QPBackend:
     """Backend by CLI name (see :data:`BACKENDS`). Raises InputError for an unknown name."""
@@ -323,7 +410,7 @@ def make_backend(name: str, *, ranges=None, sigma_pct: float = 1.0, bias_pct=0.0
     if name == "analog-ideal":
         return AnalogIdealBackend()
     if name == "analog-circuit":
-        return AnalogCircuitBackend()
+        return BoardCircuitBackend(board_seed=seed)
     if name == "exact":
         return ExactBackend()
     raise InputError(f"--backend {name!r}: unknown; use one of {', '.join(BACKENDS)}")

@@ -1,12 +1,10 @@
-"""Run outputs of a MAV flight: trajectory.csv, obstacles.csv, summary.json and the plots, written atomically
-(everything is produced in a temporary folder next to DIR and moved into place only when complete)."""
+"""Run outputs of a MAV flight: trajectory.csv, obstacles.csv, summary.json and the plots, rendered in memory and
+written atomically (:func:`circuitqp.fileio.atomic_replace_dir`: a temporary folder next to DIR replaces it only
+when complete)."""
 from __future__ import annotations
 
 import io
 import json
-import os
-import shutil
-import tempfile
 
 import numpy as np
 
@@ -65,7 +63,13 @@ def closest_approaches(res: SimResult, n: int = 2, min_separation_s: float = 1.0
 
 
 def plot_path(res: SimResult, path: str, title: str = "") -> None:
-    """3-D flight path and reference with the obstacles drawn at the two closest approaches."""
+    """Write :func:`path_png` to ``path`` (atomically)."""
+    from circuitqp.fileio import atomic_write_many
+    atomic_write_many({path: path_png(res, title)})
+
+
+def path_png(res: SimResult, title: str = "") -> bytes:
+    """PNG bytes: 3-D flight path and reference with the obstacles drawn at the two closest approaches."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -91,8 +95,8 @@ def plot_path(res: SimResult, path: str, title: str = "") -> None:
     ax.legend(loc="upper left", fontsize=7)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from circuitqp.fileio import figure_png
+    return figure_png(fig, dpi=110)
 
 
 def distance_series(res: SimResult) -> np.ndarray:
@@ -102,7 +106,13 @@ def distance_series(res: SimResult) -> np.ndarray:
 
 
 def plot_distance(results: list, labels: list, path: str) -> None:
-    """Distance to the closest obstacle over time for one or more flights (Fig. 5c)."""
+    """Write :func:`distance_png` to ``path`` (atomically)."""
+    from circuitqp.fileio import atomic_write_many
+    atomic_write_many({path: distance_png(results, labels)})
+
+
+def distance_png(results: list, labels: list) -> bytes:
+    """PNG bytes: distance to the closest obstacle over time for one or more flights (Fig. 5c)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -119,40 +129,21 @@ def plot_distance(results: list, labels: list, path: str) -> None:
     a2.set_xlabel("t [s]")
     a2.set_yscale("symlog", linthresh=0.05)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from circuitqp.fileio import figure_png
+    return figure_png(fig, dpi=110)
 
 
 def write_outputs(res: SimResult, outdir: str, summary: dict, title: str = "", every: int = 1,
                   compare: list | None = None) -> list[str]:
     """Write DIR/trajectory.csv, obstacles.csv, summary.json, path3d.png, distance.png atomically.
     ``compare``: extra (SimResult, label) pairs drawn in distance.png. Returns the written file names."""
-    outdir = os.path.abspath(outdir)
-    parent = os.path.dirname(outdir)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".tmp-" + os.path.basename(outdir) + "-", dir=parent)
-    try:
-        files = {"trajectory.csv": trajectory_csv(res, every), "obstacles.csv": obstacles_csv(res, every),
-                 "summary.json": json.dumps(summary, indent=2, default=_jsonable) + "\n"}
-        for name, text in files.items():
-            with open(os.path.join(tmp, name), "w") as fh:
-                fh.write(text)
-        plot_path(res, os.path.join(tmp, "path3d.png"), title)
-        runs = [(res, title or "this run")] + list(compare or [])
-        plot_distance([r for r, _ in runs], [l for _, l in runs], os.path.join(tmp, "distance.png"))
-        names = sorted(os.listdir(tmp))
-        if os.path.isdir(outdir):
-            old = outdir + ".old-" + os.path.basename(tmp)
-            os.replace(outdir, old)
-            os.replace(tmp, outdir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, outdir)
-        tmp = None
-        return names
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+    from circuitqp.fileio import atomic_replace_dir
+    runs = [(res, title or "this run")] + list(compare or [])
+    files = {"trajectory.csv": trajectory_csv(res, every), "obstacles.csv": obstacles_csv(res, every),
+             "summary.json": json.dumps(summary, indent=2, default=_jsonable) + "\n",
+             "path3d.png": path_png(res, title),
+             "distance.png": distance_png([r for r, _ in runs], [lab for _, lab in runs])}
+    return atomic_replace_dir(outdir, files)
 
 
 def _jsonable(o):

@@ -10,14 +10,12 @@ Every cell (rate [Hz], sigma [% of range], seed) is one flight with the ``analog
 computation delay: ``"hybrid"`` is the hybrid budget of the timing model, ``"digital"`` the 8.9 ms CVXGEN budget,
 or a number [s]. A rate that the budget cannot support is recorded with ``status = "unsupported"`` and the timing
 model's message; it is not flown.
+Command line: ``circuitqp sweep`` (:mod:`circuitqp.cli.sweep`).
 Scheduler: ``None`` starts a LocalCluster (single-threaded worker processes), ``"tcp://HOST:PORT"`` uses an
 existing one, ``"inline"`` runs in this process. A ``client`` can also be passed in.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,11 +127,14 @@ def run_grid(rates, sigmas, seeds=(0,), duration: float | None = None, delay="hy
     return GridResult(rates=rates, sigmas=sigmas, seeds=seeds, records=list(recs))
 
 
-def plot_grid(g: GridResult, path: str) -> str:
-    """Two panels: collision rate and worst-seed min barrier against loop rate, one line per error level."""
+def grid_png(g: GridResult, dpi: int = 120) -> bytes:
+    """PNG bytes, two panels: collision rate and worst-seed min barrier against loop rate, one line per error
+    level."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from circuitqp.fileio import figure_png
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for j, s in enumerate(g.sigmas):
         ax[0].semilogx(g.rates, g.collision_rate[:, j], "o-", label=f"sigma {s:g} %")
@@ -143,38 +144,11 @@ def plot_grid(g: GridResult, path: str) -> str:
     ax[1].set(xlabel="loop rate [Hz]", ylabel="min barrier B (worst seed)")
     ax[0].legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return figure_png(fig, dpi=dpi)
+
+
+def plot_grid(g: GridResult, path: str) -> str:
+    """Write :func:`grid_png` to ``path`` (atomically); returns the path."""
+    from circuitqp.fileio import atomic_write_many
+    atomic_write_many({path: grid_png(g)})
     return path
-
-
-def main(argv=None) -> int:
-    """``python -m circuitqp.control.sweeps --rates 50,100,... --sigmas 0,1,4 --seeds 5 --out DIR``."""
-    p = argparse.ArgumentParser(prog="circuitqp.control.sweeps", description=__doc__.split("\n")[0])
-    p.add_argument("--rates", default="50,100,200,500,1000,1600")
-    p.add_argument("--sigmas", default="0,1,4")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--duration", type=float, default=None)
-    p.add_argument("--delay", default="hybrid", help="hybrid | digital | seconds")
-    p.add_argument("--scheduler", default=None)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--out", required=True)
-    a = p.parse_args(argv)
-    import os
-    try:
-        delay = a.delay if a.delay in ("hybrid", "digital") else float(a.delay)
-        g = run_grid([float(x) for x in a.rates.split(",")], [float(x) for x in a.sigmas.split(",")],
-                     range(a.seeds), duration=a.duration, delay=delay, scheduler=a.scheduler, n_workers=a.workers)
-    except (InputError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, "sweep.json"), "w") as fh:
-        json.dump(g.to_dict(), fh, indent=1)
-    plot_grid(g, os.path.join(a.out, "sweep.png"))
-    print(g.format())
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

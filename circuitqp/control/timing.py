@@ -16,7 +16,9 @@ Hybrid (digital arithmetic + analog QP):
 * t_digipot: one 16-bit SPI frame per programmable resistor (the changing constraint coefficients) at 21 MHz,
   plus the digipot's wiper settling (``digipot_settle_s``, default 2 us — typical for SPI digipots).
 * t_settle: analog settling window of the array — a parameter; its default is whatever makes the default hybrid
-  total equal the paper's 0.6 ms estimate (the transient engine will replace it with a measured value).
+  total equal the paper's 0.6 ms estimate (Table I by construction). The budget FROM SIMULATION is
+  :func:`table_i_from_board`: the fixed board's simulated settling distribution (``circuitqp.board``) plus the
+  datasheet interface times of its parts (MCP4251 SPI, DAC7578 I2C, STM32F405 ADC), settling counted once.
 * t_adc: the STM32F405's 12-bit ADC at 36 MHz ADCCLK, 15 cycles conversion + 3 cycles sampling per channel = 0.5 us
   per output read (mu_qp, 3 channels by default).
 
@@ -176,3 +178,12 @@ def table_i(model: TimingModel | None = None) -> list[dict]:
         out.append({"method": name, "time_ms": b["total"] * 1e3, "loop_hz": position_loop_rate(b),
                     "max_hz": max_rate(b), "breakdown_ms": {k: v * 1e3 for k, v in b.items()}})
     return out
+
+
+def table_i_from_board(settling_s, config=None, quantile: float = 0.95) -> dict:
+    """Table I's hybrid row from a board simulation: ``settling_s`` (array of s, None/NaN = not settled) of the
+    board (``circuitqp.board``, e.g. the per-step settling times of a flight), ``config`` its BoardConfig;
+    time [ms] = arithmetic + circuit parameters + digipot SPI + DAC I2C + the settling ``quantile`` + ADC, the
+    loop rate it supports and the paper's 0.6 ms (see :func:`circuitqp.board.timing.table_i_board`)."""
+    from circuitqp.board.timing import table_i_board
+    return table_i_board(settling_s, config, quantile)

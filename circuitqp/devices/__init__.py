@@ -47,7 +47,10 @@ def build(netlist, diode: str = "auto", tstep: float = 1e-9, tstop: float = floa
             mtype, params = netlist.models[c.model]
             if str(mtype).upper() != "D":
                 raise NetlistError(f"{c.name}: model {c.model} has type {mtype}, a diode needs type D")
-            p = diode_params(params, c.model)
+            try:
+                p = diode_params(params, c.model)
+            except NetlistError as exc:
+                raise NetlistError(f"{c.name}: {exc}") from None
             ideal = diode == "ideal" or (diode == "auto" and p["N"] <= NEAR_IDEAL_N and p["RS"] == 0.0)
             if ideal:
                 out.append(IdealDiode(c.name, c.nodes))

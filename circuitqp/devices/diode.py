@@ -35,7 +35,11 @@ def diode_params(params: dict, name: str = "") -> dict:
     for k in ("CJO", "CJ0", "TT"):
         if p.get(k, 0.0) != 0.0:
             raise NetlistError(f"diode model {name}: {k} (charge storage) is not modelled by the native engine; "
-                               "add an explicit capacitor instead")
+                               "add an explicit capacitor instead (or simulate with --engine ngspice)")
+    bv = p.get("BV", math.inf)
+    if math.isfinite(bv) and bv != 0.0:
+        raise NetlistError(f"diode model {name}: BV = {bv:g} V (reverse breakdown) is not modelled by the native "
+                           "engine (simulate with --engine ngspice)")
     out = {"IS": p.get("IS", 1e-14), "N": p.get("N", 1.0), "RS": p.get("RS", 0.0)}
     if out["IS"] <= 0 or out["N"] <= 0 or out["RS"] < 0:
         raise NetlistError(f"diode model {name}: need IS > 0, N > 0, RS >= 0, got {out}")

@@ -1,4 +1,4 @@
-"""Independent-source waveforms (SPICE semantics): DC, PULSE, PWL, SIN.
+"""Independent-source waveforms (SPICE semantics): DC, PULSE, PWL, SIN, EXP, SFFM, AM.
 
 Each waveform gives its value and derivatives at t, its breakpoints (corners) in a window, and on an interval
 between breakpoints an exact representation as a sum of terms ``c * (t - ta)**p * exp(mu * (t - ta))`` with p in
@@ -204,9 +204,157 @@ class Sine(Waveform):
         return base
 
 
+def _sin_terms(amp: float, w: float, phase: float) -> list:
+    """``amp * sin(w * (t - ta) + phase)`` as exponential terms (c, 0, mu)."""
+    if amp == 0.0:
+        return []
+    if w == 0.0:
+        return [(amp * math.sin(phase), 0, 0.0)]
+    x = amp * np.exp(1j * phase)          # Im(x e^{i w tau}) = (x e^{i w tau} - conj(x) e^{-i w tau}) / 2i
+    return [(x / 2j, 0, 1j * w), (-np.conj(x) / 2j, 0, -1j * w)]
+
+
+class Exp(Waveform):
+    """EXP(v1 v2 td1 tau1 td2 tau2): v1 before td1; rises towards v2 with time constant tau1 from td1; from td2
+    falls back towards v1 with tau2 (SPICE defaults td1 = 0, tau1 = tstep, td2 = td1 + tstep, tau2 = tstep)."""
+
+    def __init__(self, v1, v2, td1=0.0, tau1=None, td2=None, tau2=None, tstep: float = 1e-9):
+        self.v1, self.v2 = float(v1), float(v2)
+        self.td1 = float(td1 or 0.0)
+        self.tau1 = float(tau1) if tau1 else float(tstep)
+        self.td2 = float(td2) if td2 else self.td1 + float(tstep)
+        self.tau2 = float(tau2) if tau2 else float(tstep)
+        for nm in ("td1", "tau1", "td2", "tau2"):
+            v = getattr(self, nm)
+            if not math.isfinite(v) or v < 0 or (nm.startswith("tau") and v <= 0):
+                raise NetlistError(f"EXP: {nm} = {v!r} s must be finite and {'> 0' if nm.startswith('tau') else '>= 0'}")
+        if self.td2 < self.td1:
+            raise NetlistError(f"EXP: td2 = {self.td2:g} s must not be before td1 = {self.td1:g} s")
+        super().__init__(self.v1)
+
+    def value(self, t):
+        return float(self.values(np.array([float(t)]))[0])
+
+    def values(self, t):
+        t = np.asarray(t, float)
+        d = self.v2 - self.v1
+        out = np.full(t.shape, self.v1)
+        on = t >= self.td1
+        out = np.where(on, self.v1 + d * -np.expm1(-np.maximum(t - self.td1, 0.0) / self.tau1), out)
+        off = t >= self.td2
+        return np.where(off, out - d * -np.expm1(-np.maximum(t - self.td2, 0.0) / self.tau2), out)
+
+    def breakpoints(self, t0, t1):
+        return sorted({b for b in (self.td1, self.td2) if t0 < b < t1})
+
+    def terms(self, ta, tb, order=0):
+        tm = 0.5 * (ta + tb) if tb > ta else ta
+        d = self.v2 - self.v1
+        base = [(self.v1, 0, 0.0)]
+        if tm >= self.td1:   # v1 + d - d e^{-(t - td1)/tau1}
+            base += [(d, 0, 0.0), (-d * math.exp(-(ta - self.td1) / self.tau1), 0, -1.0 / self.tau1)]
+        if tm >= self.td2:   # - d + d e^{-(t - td2)/tau2}
+            base += [(-d, 0, 0.0), (d * math.exp(-(ta - self.td2) / self.tau2), 0, -1.0 / self.tau2)]
+        for _ in range(order):
+            base = _diff_terms(base)
+        return base
+
+    def smooth(self):
+        return False
+
+
+class Sffm(Waveform):
+    """SFFM(vo va fc mdi fs): vo + va*sin(2*pi*fc*t + mdi*sin(2*pi*fs*t)) (SPICE defaults fc = fs = 1/tstop).
+
+    ``terms`` uses the Jacobi-Anger expansion sum_k J_k(mdi) sin(2*pi*(fc + k*fs)*t), truncated at
+    |k| <= |mdi| + 30 (the omitted Bessel weights are below 1e-16 of va)."""
+
+    MAX_INDEX = 1000.0
+
+    def __init__(self, vo, va, fc=None, mdi=0.0, fs=None, tstop: float = np.inf):
+        default = 1.0 / tstop if np.isfinite(tstop) and tstop > 0 else None
+        self.vo, self.va, self.mdi = float(vo), float(va), float(mdi or 0.0)
+        fc = default if fc is None else fc
+        fs = default if fs is None else fs
+        if fc is None or fs is None:
+            raise NetlistError("SFFM: give the carrier and signal frequencies (their default 1/tstop needs a .tran)")
+        self.fc, self.fs = float(fc), float(fs)
+        for nm in ("vo", "va", "fc", "mdi", "fs"):
+            if not math.isfinite(getattr(self, nm)):
+                raise NetlistError(f"SFFM: {nm} = {getattr(self, nm)!r} must be finite")
+        if abs(self.mdi) > self.MAX_INDEX:
+            raise NetlistError(f"SFFM: modulation index {self.mdi:g} is larger than {self.MAX_INDEX:g}")
+        super().__init__(self.vo)
+
+    def value(self, t):
+        return float(self.values(np.array([float(t)]))[0])
+
+    def values(self, t):
+        t = np.asarray(t, float)
+        return self.vo + self.va * np.sin(2 * np.pi * self.fc * t + self.mdi * np.sin(2 * np.pi * self.fs * t))
+
+    def terms(self, ta, tb, order=0):
+        from scipy.special import jv
+        base = [(self.vo, 0, 0.0)]
+        kmax = int(abs(self.mdi)) + 30 if self.mdi else 0
+        ks = np.arange(-kmax, kmax + 1)
+        weights = jv(ks, self.mdi) if self.mdi else np.ones(1)
+        for k, wk in zip(ks, weights):
+            if wk == 0.0:
+                continue
+            w = 2 * math.pi * (self.fc + k * self.fs)
+            base += _sin_terms(self.va * float(wk), w, w * ta)
+        for _ in range(order):
+            base = _diff_terms(base)
+        return base
+
+
+class Am(Waveform):
+    """AM(va vo mf fc td): va*(vo + sin(2*pi*mf*(t-td)))*sin(2*pi*fc*(t-td)) for t >= td, 0 before (ngspice)."""
+
+    def __init__(self, va, vo, mf, fc, td=0.0):
+        self.va, self.vo, self.mf, self.fc, self.td = (float(v) for v in (va, vo, mf, fc, td or 0.0))
+        for nm in ("va", "vo", "mf", "fc", "td"):
+            if not math.isfinite(getattr(self, nm)):
+                raise NetlistError(f"AM: {nm} = {getattr(self, nm)!r} must be finite")
+        super().__init__(0.0)
+
+    def value(self, t):
+        return float(self.values(np.array([float(t)]))[0])
+
+    def values(self, t):
+        t = np.asarray(t, float)
+        s = t - self.td
+        v = self.va * (self.vo + np.sin(2 * np.pi * self.mf * s)) * np.sin(2 * np.pi * self.fc * s)
+        return np.where(s >= 0, v, 0.0)
+
+    def breakpoints(self, t0, t1):
+        return [self.td] if t0 < self.td < t1 else []
+
+    def terms(self, ta, tb, order=0):
+        tm = 0.5 * (ta + tb) if tb > ta else ta
+        if tm < self.td:
+            base = []
+        else:
+            wc, wm = 2 * math.pi * self.fc, 2 * math.pi * self.mf
+            s0 = ta - self.td
+            # va*vo*sin(wc s) + va*sin(wm s)*sin(wc s) = va*vo*sin(wc s) + va/2*(cos((wc-wm) s) - cos((wc+wm) s))
+            base = (_sin_terms(self.va * self.vo, wc, wc * s0)
+                    + _sin_terms(self.va / 2, wc - wm, (wc - wm) * s0 + math.pi / 2)
+                    + _sin_terms(-self.va / 2, wc + wm, (wc + wm) * s0 + math.pi / 2))
+        for _ in range(order):
+            base = _diff_terms(base)
+        return base
+
+    def smooth(self):
+        return self.td <= 0.0
+
+
 def from_wave(wave: tuple | None, dc: float | None, tstep: float = 1e-9, tstop: float = np.inf) -> Waveform:
     """Waveform object from the IR's ``wave`` tuple (``("PULSE", v1, v2, ...)``, ``("PWL", [(t, v), ...])``,
-    ``("SIN", vo, va, f, ...)``) or a DC value."""
+    ``("SIN", vo, va, f, ...)``, ``("EXP", v1, v2, td1, tau1, td2, tau2)``, ``("SFFM", vo, va, fc, mdi, fs)``,
+    ``("AM", va, vo, mf, fc, td)``; trailing values optional as in SPICE) or a DC value. ``tstep``/``tstop`` (s)
+    supply the SPICE defaults that depend on the analysis."""
     if wave is None:
         return Waveform(dc or 0.0)
     kind = str(wave[0]).upper()
@@ -224,4 +372,19 @@ def from_wave(wave: tuple | None, dc: float | None, tstep: float = 1e-9, tstop: 
         if len(args) < 2:
             raise NetlistError("SIN needs at least vo and va")
         return Sine(**dict(zip(names, args)))
-    raise NetlistError(f"waveform {kind!r} is not supported (DC, PULSE, PWL, SIN)")
+    if kind == "EXP":
+        names = ["v1", "v2", "td1", "tau1", "td2", "tau2"]
+        if not 2 <= len(args) <= 6:
+            raise NetlistError(f"EXP needs 2 to 6 values (v1 v2 td1 tau1 td2 tau2), got {len(args)}")
+        return Exp(tstep=tstep, **dict(zip(names, args)))
+    if kind == "SFFM":
+        names = ["vo", "va", "fc", "mdi", "fs"]
+        if not 2 <= len(args) <= 5:
+            raise NetlistError(f"SFFM needs 2 to 5 values (vo va fc mdi fs), got {len(args)}")
+        return Sffm(tstop=tstop, **dict(zip(names, args)))
+    if kind == "AM":
+        names = ["va", "vo", "mf", "fc", "td"]
+        if not 4 <= len(args) <= 5:
+            raise NetlistError(f"AM needs 4 or 5 values (va vo mf fc td), got {len(args)}")
+        return Am(**dict(zip(names, args)))
+    raise NetlistError(f"waveform {kind!r} is not supported (DC, PULSE, PWL, SIN, EXP, SFFM, AM)")

@@ -4,7 +4,8 @@ One object with exactly the keys ``H, f, A_ineq, b_ineq, A_eq, b_eq, lb, ub`` (a
 QP). Matrices are lists of rows, vectors flat lists. Infinities may be written as the strings ``"inf"``, ``"-inf"``,
 ``"Infinity"``, ``"-Infinity"`` (any case, optional ``+``) or as numbers too large for a double (``1e309``); NaN (the
 literal or the string ``"nan"``) is passed on so that the QP raises NonFiniteError. ``c0`` and ``name`` are not
-part of the format: the name is the file stem, the constant is 0.
+part of the format: the name is the file stem (as :func:`circuitqp.names.safe_text`: one line of safe characters,
+it reaches netlist titles and reports), the constant is 0.
 """
 from __future__ import annotations
 

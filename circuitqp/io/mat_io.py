@@ -15,7 +15,9 @@ Conversion to the QP model, row by row of ``A``:
   (in row order, upper before lower).
 
 ``meta`` records the origin: ``ineq_rows``/``ineq_sign`` (source row and sign of each A_ineq row), ``eq_rows``,
-``bound_rows``, ``dropped_rows``. Convexity is not checked (several files have a singular P).
+``bound_rows``, ``dropped_rows``. Convexity is not checked (several files have a singular P). scipy's reader runs
+in a worker process (:mod:`circuitqp.io.mat_worker`): it crashes (SIGSEGV) on some corrupt files. Complex, text,
+cell and struct fields are refused (numpy would silently drop an imaginary part).
 """
 from __future__ import annotations
 
@@ -40,8 +42,27 @@ def _inf(v: np.ndarray) -> np.ndarray:
     return v
 
 
+def _numeric(x, key, where) -> np.ndarray:
+    """``x`` as a real float array; ProblemFileError for text, cells, structs or complex values."""
+    from circuitqp.io.mat_worker import NonNumeric
+    if isinstance(x, NonNumeric):
+        raise ProblemFileError(f"{where}: {key} is not numeric (MATLAB class {x.kind!r}: text, cell or struct)")
+    if sp.issparse(x):
+        x = x.toarray()
+    arr = np.asarray(x)
+    if np.iscomplexobj(arr):
+        raise ProblemFileError(f"{where}: {key} holds complex numbers; a QP needs real data")
+    if arr.dtype.kind not in "biuf":
+        raise ProblemFileError(f"{where}: {key} is not numeric (MATLAB class {arr.dtype.kind!r}: text, cell or "
+                               f"struct)")
+    return arr.astype(float)
+
+
 def _vec(d, key, size, where) -> np.ndarray:
-    v = np.asarray(d[key], dtype=float).reshape(-1)
+    v = _numeric(d[key], key, where)
+    if v.ndim > 2 or (v.ndim == 2 and min(v.shape) > 1):
+        raise ShapeError(f"{where}: {key} must be a vector, has shape {v.shape}")
+    v = v.reshape(-1)
     if size is not None and v.size != size:
         raise ShapeError(f"{where}: {key} has {v.size} entries, expected {size}")
     nan = np.flatnonzero(np.isnan(v))
@@ -51,7 +72,19 @@ def _vec(d, key, size, where) -> np.ndarray:
 
 
 def _sparse(d, key, where) -> sp.csr_matrix:
+    from circuitqp.io.mat_worker import NonNumeric
     M = d[key]
+    if isinstance(M, NonNumeric):
+        raise ProblemFileError(f"{where}: {key} is not a numeric matrix (MATLAB class {M.kind!r})")
+    if sp.issparse(M):
+        if np.iscomplexobj(M.data):
+            raise ProblemFileError(f"{where}: {key} holds complex numbers; a QP needs real data")
+        if M.dtype.kind not in "biuf":
+            raise ProblemFileError(f"{where}: {key} is not a numeric matrix")
+    else:
+        M = _numeric(M, key, where)
+        if M.ndim != 2:
+            raise ShapeError(f"{where}: {key} must be a 2-D matrix, has shape {M.shape}")
     try:
         M = sp.csr_matrix(M, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -66,16 +99,21 @@ def _sparse(d, key, where) -> sp.csr_matrix:
     return M
 
 
-def load_mat(path, name: str | None = None) -> QP:
+def load_mat(path, name: str | None = None, isolate: bool = True) -> QP:
     """Read a Maros–Meszaros ``.mat`` file (see module docstring) into a :class:`QP` named ``name``
-    (default: file stem)."""
+    (default: file stem). ``isolate`` (default) runs scipy's MAT reader in a worker process
+    (:mod:`circuitqp.io.mat_worker`): a corrupt file that crashes the reader gives ProblemFileError here."""
     p = check_file(path)
-    try:
-        d = sio.loadmat(p)
-    except NotImplementedError:
-        raise ProblemFileError(f"{p}: MATLAB v7.3 (HDF5) files are not supported; save with -v7") from None
-    except (ValueError, TypeError, OSError, sio.matlab.MatReadError) as exc:
-        raise ProblemFileError(f"{p}: not a readable MAT file ({exc})") from None
+    if isolate:
+        from circuitqp.io.mat_worker import loadmat_isolated
+        d = loadmat_isolated(p)         # scipy's reader can SIGSEGV on a corrupt file: never in this process
+    else:
+        try:
+            d = sio.loadmat(p)
+        except NotImplementedError:
+            raise ProblemFileError(f"{p}: MATLAB v7.3 (HDF5) files are not supported; save with -v7") from None
+        except Exception as exc:    # noqa: BLE001 - scipy's reader on a corrupt file (zlib, struct, memory, ...)
+            raise ProblemFileError(f"{p}: not a readable MAT file ({type(exc).__name__}: {exc})") from None
     missing = [k for k in REQUIRED if k not in d]
     if missing:
         raise ProblemFileError(f"{p}: missing field(s) {', '.join(missing)}; a Maros–Meszaros file holds "
@@ -89,8 +127,8 @@ def load_mat(path, name: str | None = None) -> QP:
         raise ShapeError(f"{p}: A has {A.shape[1]} columns, P has {n}")
     for key, want in (("n", n), ("m", m)):
         if key in d:
-            got = np.asarray(d[key]).reshape(-1)
-            if got.size != 1 or int(got[0]) != want:
+            got = _numeric(d[key], key, p).reshape(-1)
+            if got.size != 1 or not np.isfinite(got[0]) or got[0] != want:
                 raise ShapeError(f"{p}: field {key} = {got.tolist()} disagrees with the matrices ({want})")
     q = _vec(d, "q", n, p)
     l = _inf(_vec(d, "l", m, p))

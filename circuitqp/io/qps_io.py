@@ -21,7 +21,9 @@ ENDATA. Header lines start in column 1, data lines are indented; ``*`` starts a 
 * ``fmt="free"`` (default) splits lines on whitespace, which also reads fixed-format files whose names have no
   spaces; ``fmt="fixed"`` cuts the fields at columns 2-3, 5-12, 15-22, 25-36, 40-47, 50-61 (names may hold spaces).
 
-Errors are ProblemFileError (NonFiniteError for NaN entries) with ``file:LINE:`` in front.
+The QP's name is the NAME record (else the file stem), kept as :func:`circuitqp.names.safe_text` (user text
+never reaches a netlist or report unfiltered). Errors are ProblemFileError (NonFiniteError for NaN entries) with
+``file:LINE:`` in front.
 """
 from __future__ import annotations
 

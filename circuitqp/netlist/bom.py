@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from circuitqp.errors import CircuitQPError, InputError
+from circuitqp.names import safe_text
 from circuitqp.netlist import eseries
 from circuitqp.netlist.eseries import SnapError, UnknownSeriesError, format_si  # noqa: F401  (re-exported)
 from circuitqp.netlist.footprints import (DAC_BITS, DIGIPOT_RAB, DIGIPOT_RW, DIGIPOT_STEPS, MissingFootprintError)
@@ -340,7 +341,7 @@ def summary(nl: Netlist, board, solve: bool = True) -> dict:
         return {"count": len(errs), "max_rel_snap_error": max(errs) if errs else 0.0}
 
     out = {
-        "title": nl.title,
+        "title": safe_text(nl.title, 200, fallback="circuitqp"),
         "series": board.series,
         "parts": len(board.parts),
         "bom_lines": len(bom_rows(board)),

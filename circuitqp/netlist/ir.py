@@ -17,13 +17,13 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
 
 from circuitqp.errors import NetlistError
+from circuitqp.fileio import atomic_write_many  # noqa: F401  (re-export; callers move to circuitqp.fileio)
 
 GROUND = "0"
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -85,9 +85,16 @@ class Readout:
     nodes: list
     matrix: object
     offset: np.ndarray
+    duals: dict | None = None   # {"ineq"|"eq"|"lb"|"ub"|"fixed": Readout} multipliers of the original QP's rows
 
     def __post_init__(self):
         import scipy.sparse as sp
+        if self.duals is not None:
+            if not isinstance(self.duals, dict) or not all(isinstance(v, Readout) for v in self.duals.values()):
+                raise NetlistError("readout: duals must map a row group name to a Readout")
+            bad = set(self.duals) - set(DUAL_GROUPS)
+            if bad:
+                raise NetlistError(f"readout: unknown dual group(s) {sorted(bad)}; use {list(DUAL_GROUPS)}")
         self.nodes = [str(n).lower() for n in self.nodes]
         self.offset = np.asarray(self.offset, dtype=float).reshape(-1)
         M = self.matrix
@@ -126,7 +133,19 @@ class Readout:
         out = np.asarray(self.matrix @ v)
         return out + (self.offset if out.ndim == 1 else self.offset[:, None])
 
+    def apply_duals(self, voltages) -> dict:
+        """Multipliers of the original QP's rows read from the node voltages: {group: (rows,)} for the groups in
+        ``duals`` (see :data:`DUAL_GROUPS`; {} when the readout has none). ``voltages``: node -> V mapping that
+        includes the row centre nodes ``c<i>`` (each group has its own ``nodes`` list)."""
+        if not self.duals:
+            return {}
+        return {k: r.apply(voltages) for k, r in self.duals.items()}
+
     def to_json(self) -> dict:
+        if self.duals:
+            out = Readout(self.nodes, self.matrix, self.offset).to_json()
+            out["duals"] = {k: r.to_json() for k, r in self.duals.items()}
+            return out
         if self.is_sparse:
             M = self.matrix
             mat = {"format": "csr", "shape": [int(M.shape[0]), int(M.shape[1])], "indptr": M.indptr.tolist(),
@@ -140,7 +159,21 @@ class Readout:
         missing = {"nodes", "matrix", "offset"} - set(d)
         if missing:
             raise NetlistError(f"readout file: missing keys {sorted(missing)}")
-        return cls(d["nodes"], _matrix_from_json(d["matrix"]), d["offset"])
+        duals = d.get("duals")
+        if duals is not None:
+            if not isinstance(duals, dict):
+                raise NetlistError("readout file: 'duals' must be an object {group: readout}")
+            duals = {str(k): cls.from_json(v) if isinstance(v, dict) else _bad_dual(k) for k, v in duals.items()}
+        return cls(d["nodes"], _matrix_from_json(d["matrix"]), d["offset"], duals=duals)
+
+
+# Groups of multipliers a Readout can carry (H x + f + A_ineq' ineq + A_eq' eq + ub - lb + fixed = 0, see
+# circuitqp.certificate): "fixed" is the free-sign multiplier of a variable with lb = ub (folded into lb/ub by its sign)
+DUAL_GROUPS = ("ineq", "eq", "lb", "ub", "fixed")
+
+
+def _bad_dual(k):
+    raise NetlistError(f"readout file: duals[{k!r}] must be an object with nodes, matrix and offset")
 
 
 def _matrix_from_json(m):
@@ -291,25 +324,3 @@ def readout_path(cir_path: str) -> str:
     """``OUT.cir`` -> ``OUT.readout.json``."""
     root, _ = os.path.splitext(cir_path)
     return root + ".readout.json"
-
-
-def atomic_write_many(files: dict) -> None:
-    """Write each ``path -> text`` to a temporary file in the same folder, then rename all; on any error
-    nothing is left behind."""
-    tmps = []
-    try:
-        for path, text in files.items():
-            d = os.path.dirname(os.path.abspath(path))
-            os.makedirs(d, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
-            tmps.append((tmp, path))
-            mode = "wb" if isinstance(text, bytes) else "w"
-            with os.fdopen(fd, mode) as fh:
-                fh.write(text)
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-        tmps = []
-    finally:
-        for tmp, _ in tmps:
-            if os.path.exists(tmp):
-                os.unlink(tmp)

@@ -38,6 +38,7 @@ import re
 from dataclasses import dataclass, field
 
 from circuitqp.errors import InputError, NetlistError
+from circuitqp.names import safe_text
 from circuitqp.netlist import bom, eseries
 from circuitqp.netlist.bom import natural_key
 from circuitqp.netlist.eseries import format_si
@@ -422,7 +423,7 @@ def build_board(nl: Netlist, series: str = "E96", footprints: dict | None = None
     def fix(m):
         return {name: {i: [(ref[k], pin) for k, pin in lst] for i, lst in d.items()} for name, d in m.items()}
 
-    board = Board(nl.title, eseries.normalize(series), vref,
+    board = Board(safe_text(nl.title, 200, fallback="circuitqp"), eseries.normalize(series), vref,
                   parts, real, fix(b.ir_map), {k: (ref[v[0]], v[1]) for k, v in b.dac.items()},
                   {k: (ref[v[0]], *v[1:]) for k, v in b.dpot.items()},
                   {k: (ref[v[0]], v[1]) for k, v in b.adc.items()}, b.nic_ports, b.warnings, place, commuted)
@@ -484,7 +485,7 @@ def write_kicad(board: Board) -> str:
             nets[n] += pins[num]
     text = str(circ.generate_netlist(tool=KICAD8, do_backup=False, track_src=False, track_abs_path=False))
     del sk
-    source = json.dumps(f"circuitqp: {board.title}", ensure_ascii=False)
+    source = json.dumps(f"circuitqp: {safe_text(board.title, 200, fallback='circuitqp')}", ensure_ascii=True)
     text = _DATE_RE.sub('(date "")', text, count=1)
     text = _SOURCE_RE.sub(lambda m: f"(source {source})", text)
     return text

@@ -1,7 +1,9 @@
 """Netlist IR -> PySpice ``Circuit`` (the same elements as the SPICE text writer)."""
 from __future__ import annotations
 
+from circuitqp.names import safe_text
 from circuitqp.netlist.ir import Netlist
+from circuitqp.netlist.spice import _ident
 
 
 def to_pyspice(nl: Netlist):
@@ -9,9 +11,9 @@ def to_pyspice(nl: Netlist):
     import logging
     logging.getLogger("PySpice").setLevel(logging.CRITICAL)
     from PySpice.Spice.Netlist import Circuit
-    c = Circuit(nl.title)
+    c = Circuit(safe_text(nl.title, 200, fallback="circuitqp"))    # user text: one safe line
     for name, (mtype, params) in nl.models.items():
-        c.model(name, mtype, **params)
+        c.model(_ident(name), _ident(mtype), **{_ident(k): v for k, v in params.items()})
     for comp in nl.components:
         short = comp.name[1:]
         n = comp.nodes
@@ -30,7 +32,7 @@ def to_pyspice(nl: Netlist):
         elif comp.kind == "I":
             c.I(short, n[0], n[1], comp.value or 0.0)
         elif comp.kind == "D":
-            c.D(short, n[0], n[1], model=comp.model)
+            c.D(short, n[0], n[1], model=_ident(comp.model))
         else:
             raise ValueError(f"{comp.name}: kind {comp.kind} has no PySpice mapping here")
     return c

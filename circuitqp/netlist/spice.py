@@ -2,14 +2,28 @@
 
 * Negative resistors are self-controlled VCCS cards ``Gname a b a b -g`` (ngspice accepts them without a warning;
   a plain ``R`` with a negative value also simulates but is not portable to every SPICE).
-* ``nl.meta["nodeset"]`` (node -> V) is written as ``.nodeset`` cards: the initial Newton guess, e.g. the
-  exact piecewise-linear operating point, so ngspice converges with very small diode emission coefficients.
+* ``nl.meta["nodeset"]`` (node -> V) is written as ``.nodeset`` cards: the initial Newton guess (synthesize puts
+  it on the diode nodes only; see synth._nodeset for why never on an equality row's centre), omitted in transient
+  decks whose sources follow waveforms. ``nl.meta["diode_trim"]`` ({V card: dV}) is added to those sources' DC
+  values: each conducting row's diode drop at the design current (docs/netlists.md, "Accuracy").
 * Near-ideal diodes are ``D`` elements on a ``.model NAME D(IS=.. N=..)`` with a small emission coefficient N,
   so the forward drop ~ N*Vt*ln(I/IS) is tens of microvolts to a fraction of a millivolt (see docs/netlists.md).
 """
 from __future__ import annotations
 
+import dataclasses
+import re
+
+from circuitqp.names import safe_name, safe_text
 from circuitqp.netlist.ir import Component, Netlist
+
+_IDENT = re.compile(r"^[A-Za-z0-9_]+$")
+
+
+def _ident(s) -> str:
+    """``s`` when it is already a plain identifier, else :func:`circuitqp.names.safe_name` of it (model names)."""
+    s = str(s)
+    return s if _IDENT.match(s) else safe_name(s)
 
 
 def fmt(x: float) -> str:
@@ -17,12 +31,21 @@ def fmt(x: float) -> str:
     return repr(float(x)).replace("inf", "1e300")
 
 
+def _option_value(v) -> str:
+    """An ``.options`` value: integers (iteration limits such as itl1) as integers, other numbers as :func:`fmt`."""
+    if isinstance(v, bool):
+        return str(int(v))
+    if isinstance(v, int) or (isinstance(v, float) and v.is_integer() and abs(v) < 1e15):
+        return str(int(v))
+    return fmt(v) if isinstance(v, float) else str(v)
+
+
 def _wave(w: tuple) -> str:
     kind = w[0].upper()
     if kind == "PWL":
         pts = " ".join(f"{fmt(t)} {fmt(v)}" for t, v in w[1])
         return f"PWL({pts})"
-    if kind in ("PULSE", "SIN", "EXP"):
+    if kind in ("PULSE", "SIN", "EXP", "SFFM", "AM"):
         return f"{kind}(" + " ".join(fmt(v) for v in w[1:]) + ")"
     raise ValueError(f"unknown waveform {w[0]!r}")
 
@@ -38,7 +61,7 @@ def component_card(c: Component) -> str:
             card += " " + _wave(c.wave)
         return card
     if c.kind == "D":
-        return f"{c.name} {nodes} {c.model}"
+        return f"{c.name} {nodes} {_ident(c.model)}"
     if c.kind == "X":
         return f"{c.name} {nodes} {c.model}"
     raise ValueError(f"cannot write component kind {c.kind}")
@@ -47,25 +70,34 @@ def component_card(c: Component) -> str:
 def write_spice(nl: Netlist, tran: dict | None = None, op: bool = True) -> str:
     """SPICE deck for ``nl``. ``tran`` (``{"step", "stop", "start"?, "uic"?}``) adds a ``.tran`` card in addition
     to any in ``nl.analyses``; ``op`` adds ``.op`` when the netlist lists no analysis."""
-    lines = [f"* {nl.title}", "* written by circuitqp"]
+    # user text (title, comments) is reduced to one safe line: it can never open a card or a .control block
+    lines = [f"* {safe_text(nl.title, 200, fallback='circuitqp')}", "* written by circuitqp"]
     for key, val in nl.meta.get("comments", {}).items():
-        lines.append(f"* {key}: {val}")
+        lines.append(f"* {safe_name(key)}: {safe_text(val, 200, fallback='-')}")
     options = dict(nl.options)
     transient = tran is not None or not op or any(a["type"] == "tran" for a in nl.analyses)
     if transient:   # transient accuracy needs tighter tolerances than the .op (see synth.ArrayConfig)
         options.update(nl.meta.get("tran_options", {}))
     if options:
-        lines.append(".options " + " ".join(f"{k}={fmt(v) if isinstance(v, (int, float)) else v}"
-                                             for k, v in options.items()))
+        lines.append(".options " + " ".join(f"{k}={_option_value(v)}" for k, v in options.items()))
     for name, (mtype, params) in nl.models.items():
-        ps = " ".join(f"{k}={fmt(v)}" for k, v in params.items())
-        lines.append(f".model {name} {mtype}({ps})")
+        ps = " ".join(f"{_ident(k)}={fmt(v)}" for k, v in params.items())
+        lines.append(f".model {_ident(name)} {_ident(mtype)}({ps})")
     for sub in nl.meta.get("subckts", []):
         lines.extend(sub.splitlines())
+    trim = nl.meta.get("diode_trim") or {}
     for c in nl.components:
+        if c.kind == "V" and c.name in trim and c.wave is None:   # lowered by its diode's drop (synth._nodeset)
+            c = dataclasses.replace(c, value=float(c.value or 0.0) + float(trim[c.name]))
         lines.append(component_card(c))
+    if trim:
+        lines.append(f"* diode_trim: {len(trim)} row sources include their diode's forward drop at the design "
+                     f"current (largest {max(abs(float(v)) for v in trim.values()):.3g} V)")
     nodeset = nl.meta.get("nodeset")
-    if nodeset:
+    # the nodeset is the operating point of the DC source values: a transient whose sources follow waveforms
+    # (e.g. from rest) starts elsewhere, and a partial nodeset far from its t=0 point stalls ngspice's time step
+    waves = transient and any(c.wave is not None for c in nl.components if c.kind in ("V", "I"))
+    if nodeset and not waves:
         items = [f"V({n})={fmt(v)}" for n, v in nodeset.items() if n != "0"]
         for k in range(0, len(items), 8):
             lines.append(".nodeset " + " ".join(items[k:k + 8]))
@@ -87,4 +119,18 @@ def write_spice(nl: Netlist, tran: dict | None = None, op: bool = True) -> str:
                 card += " uic"
             lines.append(card)
     lines.append(".end")
+    _check_lines(lines)
     return "\n".join(lines) + "\n"
+
+
+_LINE_BREAKS = re.compile(r"[\x00-\x08\x0a-\x1f\x7f\x85\u2028\u2029]")
+
+
+def _check_lines(lines: list) -> None:
+    """Defence in depth: no card may hold a line break or control character (it would start a new card)."""
+    from circuitqp.errors import NetlistError
+    for k, ln in enumerate(lines):
+        m = _LINE_BREAKS.search(ln)
+        if m:
+            raise NetlistError(f"SPICE writer: card {k + 1} ({safe_text(ln[:40])!r}) holds the control character "
+                               f"{m.group()!r}; names and values must be plain text")

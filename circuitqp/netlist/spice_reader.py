@@ -1,57 +1,92 @@
-"""SPICE text reader into the netlist IR: what ``circuitqp.netlist.spice.write_spice`` emits plus standard cards.
+"""SPICE text reader into the netlist IR: what ``circuitqp.netlist.spice.write_spice`` emits plus standard decks.
 
-Cards: R, C, L, V, I (DC value and PULSE/PWL/SIN waveforms), D (with ``.model NAME D(...)``), E and G (linear
-controlled sources), X (instances of ``.subckt`` definitions, flattened with ``<instance>_`` prefixes on internal
-nets and element names), ``.model``, ``.tran``, ``.op``, ``.options``/``.option``, ``.end``; ``.print``,
-``.plot``, ``.probe``, ``.save``, ``.meas`` and ``.control``/``.endc`` blocks are ignored. The first line is the
-title (SPICE convention). Comments: lines starting with ``*``, and text after ``;`` or `` $ ``. Continuation
-lines start with ``+``. Numbers take SPICE suffixes (T G MEG K M U N P F MIL, case-insensitive, trailing unit
-letters ignored: ``10uF``, ``4.7kohm``).
+Elements: R, C, L, V, I (DC value and PULSE/PWL/SIN/EXP/SFFM/AM waveforms), D (with ``.model NAME D(...)``;
+every parameter, e.g. ``IS N RS CJO VJ M FC TT BV IBV``, is kept in the model dict), E and G (linear controlled
+sources), X (instances of ``.subckt`` definitions with ``params:`` defaults and instance overrides, flattened
+with ``<instance>_`` prefixes on internal nets and element names; ``.global`` nets are not prefixed).
+
+* ``R a b -1k``: a negative resistor is read as the negative conductance it is, the IR's ``G a b a b -1e-3``
+  named ``G<Rname>`` (``meta["spice_name"]`` keeps the card's name). ``R=0`` is refused.
+* ``IC=v`` on C (V) and L (A) goes to ``Component.meta["ic"]``; ``M=`` (parallel multiplier) and ``SCALE=``
+  are applied to the value; ``TC1/TC2`` are accepted at the nominal temperature (``TEMP``/``DTEMP`` refused).
+* Control cards: ``.tran step stop [tstart [tmax]] [uic]`` -> ``{"type": "tran", "step", "stop", "start",
+  "uic"[, "tmax"]}``; ``.op``; ``.options`` -> ``Netlist.options``; ``.ic V(n)=v`` -> ``Netlist.meta["ic"]``;
+  ``.nodeset`` -> ``meta["nodeset"]``; ``.param`` (expressions), ``.func``, ``{expr}`` and ``'expr'`` values
+  (evaluated safely by :mod:`circuitqp.netlist.spice_expr`, never ``eval``); ``.include``/``.inc`` and
+  ``.lib FILE SECTION`` relative to the including file (nested at most 10 deep; only regular files);
+  ``.temp 27`` (nominal only); ``.end``. ``tran``/``op`` lines inside ``.control`` ... ``.endc`` become analyses
+  (the other control commands are ignored — nothing is ever executed). ``.print .plot .probe .save .meas
+  .width .title`` are ignored.
+* The first line is the title (SPICE convention; kept as :func:`circuitqp.names.safe_text`). Comments: lines
+  starting with ``*``, and text after ``;`` or `` $ ``. Continuation lines start with ``+``. Numbers take SPICE
+  suffixes (T G MEG K M U N P F MIL, case-insensitive, trailing unit letters ignored: ``10uF``, ``4.7kohm``).
 
 Net and element names that are not ``[A-Za-z0-9_]`` are mapped to safe names (``meta["net_names"]`` keeps the
-original spelling). Every error is a NetlistError naming the line.
+original spelling). Everything else is refused: every error is a NetlistError naming the file and line.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 
 from circuitqp.errors import NetlistError
+from circuitqp.names import safe_name, safe_text
 from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout, readout_path
+from circuitqp.netlist.spice_expr import Evaluator
 
 _NUM = re.compile(r"^([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)(meg|mil|[tgkmunpf])?([a-z]*)$", re.I)
 _SUFFIX = {"t": 1e12, "g": 1e9, "meg": 1e6, "k": 1e3, "m": 1e-3, "u": 1e-6, "n": 1e-9, "p": 1e-12, "f": 1e-15,
            "mil": 25.4e-6}
 _EXP = {"t": 12, "g": 9, "meg": 6, "k": 3, "m": -3, "u": -6, "n": -9, "p": -12, "f": -15}
 _SAFE = re.compile(r"^[A-Za-z0-9_]+$")
-_IGNORED = {".print", ".plot", ".probe", ".save", ".meas", ".measure", ".width", ".title", ".temp", ".global"}
+_IGNORED = {".print", ".plot", ".probe", ".save", ".meas", ".measure", ".width", ".title"}
+_EXPR = re.compile(r"\{([^{}]*)\}|'([^']*)'")
+MAX_INCLUDE_DEPTH = 10
+MAX_INCLUDE_BYTES = 50_000_000
+MAX_LINES = 5_000_000
+NOMINAL_TEMP = 27.0
 
 
 def parse_number(tok: str, where: str = "") -> float:
-    """SPICE number with optional scale suffix (``1k``, ``2.2u``, ``1meg``, ``10mil``)."""
-    m = _NUM.match(tok.strip())
+    """SPICE number with optional scale suffix (``1k``, ``2.2u``, ``1meg``, ``10mil``); finite, else NetlistError."""
+    m = _NUM.match(str(tok).strip())
     if not m:
         raise NetlistError(f"{where}: {tok!r} is not a number")
     mant = m.group(1)
     suf = (m.group(2) or "").lower()
     if suf and suf != "mil" and "e" not in mant.lower():
-        return float(f"{mant}e{_EXP[suf]}")     # exact decimal scaling: 10u -> 1e-05, not 9.999999999999999e-06
-    val = float(mant)
-    if suf:
-        val *= _SUFFIX[suf]
+        val = float(f"{mant}e{_EXP[suf]}")     # exact decimal scaling: 10u -> 1e-05, not 9.999999999999999e-06
+    else:
+        val = float(mant)
+        if suf:
+            val *= _SUFFIX[suf]
+    if not math.isfinite(val):
+        raise NetlistError(f"{where}: {tok!r} is out of the floating-point range")
     return val
 
 
-def _logical_lines(text: str):
-    """(line number, text) of logical lines: comments stripped, continuations joined."""
+# ============================================================================================ lines and files
+class _Line:
+    __slots__ = ("src", "ln", "text")
+
+    def __init__(self, src, ln, text):
+        self.src, self.ln, self.text = src, ln, text
+
+    @property
+    def where(self) -> str:
+        return f"{self.src}:{self.ln}"
+
+
+def _logical_lines(text: str, src: str, title: bool) -> list:
+    """Logical lines (comments stripped, continuations joined); with ``title`` the first line is the title."""
     out = []
     for k, raw in enumerate(text.splitlines(), start=1):
-        line = raw.rstrip("\n\r")
-        if k == 1:
-            out.append((k, "__TITLE__ " + line))
+        if title and k == 1:
+            out.append(_Line(src, k, "__TITLE__ " + raw))
             continue
-        s = line.strip()
+        s = raw.strip()
         if not s or s.startswith("*"):
             continue
         for mark in (";", " $ ", "\t$ "):
@@ -61,15 +96,99 @@ def _logical_lines(text: str):
         if not s:
             continue
         if s.startswith("+"):
-            if not out or out[-1][1].startswith("__TITLE__"):
-                raise NetlistError(f"line {k}: continuation '+' without a preceding card")
-            n0, prev = out[-1]
-            out[-1] = (n0, prev + " " + s[1:].strip())
+            if not out or out[-1].text.startswith("__TITLE__"):
+                raise NetlistError(f"{src}:{k}: continuation '+' without a preceding card")
+            out[-1].text = out[-1].text + " " + s[1:].strip()
             continue
-        out.append((k, s))
+        out.append(_Line(src, k, s))
+        if len(out) > MAX_LINES:
+            raise NetlistError(f"{src}:{k}: more than {MAX_LINES} lines")
     return out
 
 
+def _read_file(path: str, where: str) -> str:
+    if not os.path.isfile(path):
+        raise NetlistError(f"{where}: {path!r} is not a readable regular file")
+    size = os.path.getsize(path)
+    if size > MAX_INCLUDE_BYTES:
+        raise NetlistError(f"{where}: {path!r} is larger than {MAX_INCLUDE_BYTES} bytes")
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.read()
+    except OSError as exc:
+        raise NetlistError(f"{where}: cannot read {path!r} ({exc.strerror})") from None
+
+
+def _include_target(line: _Line, toks: list, base: str) -> str:
+    if len(toks) < 2:
+        raise NetlistError(f"{line.where}: {toks[0]} needs a file name")
+    name = toks[1].strip("\"'")
+    if not name or "\x00" in name:
+        raise NetlistError(f"{line.where}: {toks[0]} has an empty file name")
+    return os.path.normpath(os.path.join(base, os.path.expanduser(name)))
+
+
+def _lib_section(lines: list, section: str, line: _Line, path: str) -> list:
+    """Lines of ``.lib SECTION`` ... ``.endl`` in a library file."""
+    out, inside, found = [], False, False
+    for ln in lines:
+        low = ln.text.lower().split()
+        if not low:
+            continue
+        if low[0] == ".lib" and len(low) == 2 and not inside:
+            inside = low[1] == section
+            found = found or inside
+            continue
+        if low[0] == ".endl":
+            if inside:
+                inside = False
+            continue
+        if inside:
+            out.append(ln)
+    if not found:
+        raise NetlistError(f"{line.where}: library {path!r} has no section {section!r}")
+    return out
+
+
+def _expand(lines: list, base: str, depth: int, chain: tuple) -> list:
+    """Splice ``.include``/``.lib FILE SECTION`` files in; skip ``.lib NAME`` ... ``.endl`` definitions."""
+    out = []
+    skipping = None
+    for line in lines:
+        toks = line.text.split()
+        low = toks[0].lower() if toks else ""
+        if skipping is not None:
+            if low == ".endl":
+                skipping = None
+            continue
+        if low in (".include", ".inc", ".lib") and not (low == ".lib" and len(toks) == 2 and
+                                                           not os.path.splitext(toks[1])[1] and
+                                                           not os.path.exists(os.path.join(base, toks[1]))):
+            if depth >= MAX_INCLUDE_DEPTH:
+                raise NetlistError(f"{line.where}: {low} nested more than {MAX_INCLUDE_DEPTH} deep")
+            path = _include_target(line, toks, base)
+            key = (os.path.realpath(path), toks[2].lower() if low == ".lib" and len(toks) > 2 else None)
+            if key in chain:
+                raise NetlistError(f"{line.where}: {low} {toks[1]} includes itself")
+            inner = _logical_lines(_read_file(path, line.where), path, title=False)
+            if low == ".lib":
+                if len(toks) < 3:
+                    raise NetlistError(f"{line.where}: .lib needs a file name and a section name")
+                inner = _lib_section(inner, toks[2].lower(), line, path)
+            out.extend(_expand(inner, os.path.dirname(path), depth + 1, chain + (key,)))
+            continue
+        if low == ".lib":      # .lib NAME: a section definition in this file; only used when referenced
+            skipping = line
+            continue
+        if low == ".endl":
+            continue
+        out.append(line)
+    if skipping is not None:
+        raise NetlistError(f"{skipping.where}: .lib section without .endl")
+    return out
+
+
+# ============================================================================================ tokens and names
 def _tokens(s: str) -> list:
     # separate parentheses and '=' so "PULSE(0 1)" / "D(IS=1e-12)" / "IS = 1" split uniformly
     s = s.replace("(", " ( ").replace(")", " ) ").replace("=", " = ").replace(",", " ")
@@ -98,23 +217,87 @@ class _Names:
         return safe
 
 
-def _params(toks: list, where: str) -> dict:
+class _Ctx:
+    """Reader state shared by all cards."""
+
+    def __init__(self, nl, names, subckts, evaluator, globals_):
+        self.nl, self.names, self.subckts, self.ev, self.globals = nl, names, subckts, evaluator, globals_
+
+
+def _substitute(s: str, ev: Evaluator, where: str) -> str:
+    """Replace every ``{expr}`` and ``'expr'`` in a card by its value."""
+    if "{" not in s and "'" not in s:
+        return s
+    if s.count("{") != s.count("}"):
+        raise NetlistError(f"{where}: unbalanced braces in {s[:60]!r}")
+
+    def rep(m):
+        expr = m.group(1) if m.group(1) is not None else m.group(2)
+        return repr(ev.evaluate(expr, where))
+    out = _EXPR.sub(rep, s)
+    if "{" in out or "}" in out or "'" in out:
+        raise NetlistError(f"{where}: malformed expression (nested braces or an unclosed quote) in {s[:60]!r}")
+    return out
+
+
+def _value(tok: str, ev: Evaluator, where: str) -> float:
+    """A number, or the value of a parameter name."""
+    try:
+        return parse_number(tok, where)
+    except NetlistError:
+        key = tok.lower()
+        if key in ev.params:
+            return ev.params[key]
+        raise
+
+
+def _assignments(text: str, where: str) -> list:
+    """``name = expr`` pairs of a .param-style list (expressions may hold spaces and parentheses)."""
+    s = text.strip()
+    heads = list(re.finditer(r"([A-Za-z_][A-Za-z0-9_]*)\s*=(?!=)", s))
+    # an '=' inside parentheses/braces belongs to an expression (e.g. a comparison written '==')
+    out = []
+    if not heads:
+        if s:
+            raise NetlistError(f"{where}: expected NAME=value, got {s[:40]!r}")
+        return out
+    if s[:heads[0].start()].strip():
+        raise NetlistError(f"{where}: expected NAME=value, got {s[:heads[0].start()].strip()[:40]!r}")
+    for k, h in enumerate(heads):
+        end = heads[k + 1].start() if k + 1 < len(heads) else len(s)
+        expr = s[h.end():end].strip()
+        if not expr:
+            raise NetlistError(f"{where}: parameter {h.group(1)} has no value")
+        if expr.startswith("{") and expr.endswith("}"):
+            expr = expr[1:-1]
+        elif len(expr) >= 2 and expr.startswith("'") and expr.endswith("'"):
+            expr = expr[1:-1]
+        out.append((h.group(1).lower(), expr))
+    return out
+
+
+def _params(toks: list, where: str, ev: Evaluator) -> dict:
     """key=value pairs from tokens (parentheses ignored)."""
     toks = [t for t in toks if t not in ("(", ")")]
     out, i = {}, 0
     while i < len(toks):
-        if i + 2 < len(toks) + 1 and i + 1 < len(toks) and toks[i + 1] == "=":
+        if i + 1 < len(toks) and toks[i + 1] == "=":
             if i + 2 >= len(toks):
                 raise NetlistError(f"{where}: parameter {toks[i]} has no value")
-            out[toks[i].upper()] = parse_number(toks[i + 2], where)
+            out[safe_name(toks[i]).upper()] = _value(toks[i + 2], ev, where)
             i += 3
         else:
             raise NetlistError(f"{where}: expected NAME=value, got {toks[i]!r}")
     return out
 
 
-def _source(toks: list, where: str):
+# ============================================================================================ sources
+_WAVES = ("PULSE", "PWL", "SIN", "EXP", "SFFM", "AM")
+
+
+def _source(toks: list, where: str, ev: Evaluator):
     """DC value and wave tuple of a V/I card's value tokens."""
+    from circuitqp.devices.waveforms import from_wave
     dc, wave = None, None
     i = 0
     while i < len(toks):
@@ -122,15 +305,15 @@ def _source(toks: list, where: str):
         if t == "DC":
             if i + 1 >= len(toks):
                 raise NetlistError(f"{where}: DC needs a value")
-            dc = parse_number(toks[i + 1], where)
+            dc = _value(toks[i + 1], ev, where)
             i += 2
         elif t == "AC":
             i += 2 if i + 1 < len(toks) and _NUM.match(toks[i + 1]) else 1
             while i < len(toks) and _NUM.match(toks[i]):
                 i += 1
-        elif t in ("PULSE", "PWL", "SIN", "EXP", "SFFM", "AM"):
-            if t not in ("PULSE", "PWL", "SIN"):
-                raise NetlistError(f"{where}: waveform {t} is not supported (DC, PULSE, PWL, SIN)")
+        elif t in _WAVES:
+            if wave is not None:
+                raise NetlistError(f"{where}: more than one waveform on one source")
             j = i + 1
             args = []
             if j < len(toks) and toks[j] == "(":
@@ -145,7 +328,7 @@ def _source(toks: list, where: str):
                 while j < len(toks) and _NUM.match(toks[j]):
                     args.append(toks[j])
                     j += 1
-            vals = [parse_number(a, where) for a in args]
+            vals = [_value(a, ev, where) for a in args]
             if t == "PWL":
                 if len(vals) < 2 or len(vals) % 2:
                     raise NetlistError(f"{where}: PWL needs time/value pairs, got {len(vals)} numbers")
@@ -157,84 +340,414 @@ def _source(toks: list, where: str):
                 if len(vals) < 2:
                     raise NetlistError(f"{where}: {t} needs at least two values")
                 wave = (t, *vals)
+            try:
+                from_wave(wave, dc, 1e-9, 1.0)   # argument counts and values, reported with the line
+            except NetlistError as exc:
+                raise NetlistError(f"{where}: {exc}") from None
             i = j
         else:
-            if dc is not None and wave is None and _NUM.match(toks[i]) is None:
+            if _NUM.match(toks[i]) is None and toks[i].lower() not in ev.params:
                 raise NetlistError(f"{where}: unexpected token {toks[i]!r}")
-            if _NUM.match(toks[i]) is None:
-                raise NetlistError(f"{where}: unexpected token {toks[i]!r}")
-            dc = parse_number(toks[i], where)
+            dc = _value(toks[i], ev, where)
             i += 1
     if dc is None:
         if wave is None:
             dc = 0.0
         elif wave[0] == "PWL":
             dc = wave[1][0][1]
-        else:
-            dc = wave[1] if wave[0] == "PULSE" else wave[1] + 0.0
+        elif wave[0] == "AM":
+            dc = 0.0
+        else:          # PULSE v1, SIN vo, EXP v1, SFFM vo: the value at t = 0
+            dc = wave[1] + 0.0
     return dc, wave
 
 
-def read_spice(text_or_path: str, readout: bool = True) -> Netlist:
-    """Parse SPICE text (or a file path) into a Netlist. When reading a file ``X.cir`` and ``X.readout.json``
-    exists beside it, the readout map is attached (``readout=False`` skips it)."""
+# ============================================================================================ reader
+def read_spice(text_or_path: str, readout: bool = True, base_dir: str | None = None) -> Netlist:
+    """Parse SPICE text (or a file path) into a Netlist (see the module docstring). When reading a file ``X.cir``
+    and ``X.readout.json`` exists beside it, the readout map is attached (``readout=False`` skips it).
+    ``.include`` paths are relative to the deck's folder (text input: ``base_dir``, default the working folder).
+    Raises NetlistError naming the file and line."""
     path = None
-    if "\n" not in text_or_path and os.path.exists(text_or_path):
+    text_or_path = str(text_or_path)
+    if "\n" not in text_or_path and len(text_or_path) < 4096 and os.path.exists(text_or_path):
         path = text_or_path
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            text = fh.read()
+        text = _read_file(path, path)
     else:
         text = text_or_path
     src = path or "<netlist>"
-    lines = _logical_lines(text)
+    base = os.path.dirname(os.path.abspath(path)) if path else os.path.abspath(base_dir or os.getcwd())
+    key = (os.path.realpath(path), None) if path else ("<netlist>", None)
+    lines = _expand(_logical_lines(text, src, title=True), base, 0, (key,))
     names = _Names()
     nl = Netlist(title="spice")
-    subckts = {}
+    ctx = _Ctx(nl, names, {}, Evaluator(), set())
     body = []
+    pending_params = []
     k = 0
-    # pass 1: subcircuit definitions and control blocks
+    # pass 1: title, subcircuit definitions, control blocks, .param/.func/.global (global scope)
     while k < len(lines):
-        ln, s = lines[k]
+        line = lines[k]
+        s = line.text
         low = s.lower()
+        first = low.split()[0] if low.split() else ""
         if low.startswith("__title__"):
-            nl.title = s[len("__TITLE__ "):].strip().lstrip("*").strip() or "spice"
-        elif low.startswith(".control"):
-            while k < len(lines) and not lines[k][1].lower().startswith(".endc"):
+            nl.title = safe_text(s[len("__TITLE__ "):], 200, fallback="spice")
+        elif first == ".control":
+            k += 1
+            while k < len(lines) and lines[k].text.lower().split()[0] != ".endc":
+                _control_line(nl, lines[k])
                 k += 1
             if k >= len(lines):
-                raise NetlistError(f"{src}:{ln}: .control without .endc")
-        elif low.startswith(".subckt"):
+                raise NetlistError(f"{line.where}: .control without .endc")
+        elif first == ".endc":
+            raise NetlistError(f"{line.where}: .endc without .control")
+        elif first == ".subckt":
             toks = s.split()
             if len(toks) < 2:
-                raise NetlistError(f"{src}:{ln}: .subckt needs a name")
+                raise NetlistError(f"{line.where}: .subckt needs a name")
             sname = toks[1].lower()
-            pins = [t.lower() for t in toks[2:] if "=" not in t]
+            head, _, ptext = _split_params(s)
+            pins = [t.lower() for t in head.split()[1:]]
             inner = []
             k += 1
-            while k < len(lines) and not lines[k][1].lower().startswith(".ends"):
+            while k < len(lines) and lines[k].text.lower().split()[0] != ".ends":
+                if lines[k].text.lower().split()[0] == ".subckt":
+                    raise NetlistError(f"{lines[k].where}: nested .subckt definitions are not supported")
                 inner.append(lines[k])
                 k += 1
             if k >= len(lines):
-                raise NetlistError(f"{src}:{ln}: .subckt {sname} without .ends")
-            subckts[sname] = (pins, inner, ln)
-        elif low.startswith(".end") and not low.startswith(".ends") and not low.startswith(".endc"):
+                raise NetlistError(f"{line.where}: .subckt {sname} without .ends")
+            if sname in ctx.subckts:
+                raise NetlistError(f"{line.where}: .subckt {sname} defined twice")
+            ctx.subckts[sname] = (pins, inner, line, _assignments(ptext, line.where))
+        elif first == ".ends":
+            raise NetlistError(f"{line.where}: .ends without .subckt")
+        elif first in (".param", ".params"):
+            pending_params.append((line, _assignments(s.split(None, 1)[1] if len(s.split()) > 1 else "",
+                                                      line.where)))
+        elif first == ".func":
+            _define_func(ctx.ev, s, line.where)
+        elif first == ".global":
+            ctx.globals.update(t.lower() for t in s.split()[1:])
+        elif first == ".end":
             break
         else:
-            body.append((ln, s))
+            body.append(line)
         k += 1
+    for line, pairs in pending_params:
+        for name, expr in pairs:
+            if name in ("time", "temper", "hertz"):
+                raise NetlistError(f"{line.where}: {name} is a reserved name, not a parameter")
+            ctx.ev.params[name] = ctx.ev.evaluate(expr, line.where)
     # pass 2: cards
-    for ln, s in body:
-        _card(nl, ln, s, src, names, subckts, prefix="", netmap=None, depth=0)
+    for line in body:
+        _card(ctx, line, prefix="", netmap=None, depth=0, ev=ctx.ev)
     if names.orig:
         nl.meta["net_names"] = dict(names.orig)
+    if ctx.ev.params:
+        nl.meta["params"] = dict(ctx.ev.params)
     infer_roles(nl)
     if path and readout and os.path.exists(readout_path(path)):
-        with open(readout_path(path), encoding="utf-8") as fh:
-            try:
-                nl.readout = Readout.from_json(json.load(fh))
-            except (ValueError, KeyError) as exc:
-                raise NetlistError(f"{readout_path(path)}: {exc}") from None
+        nl.readout = _read_readout(readout_path(path))
     return nl
+
+
+def _read_readout(p: str) -> Readout:
+    try:
+        with open(p, encoding="utf-8") as fh:
+            d = json.load(fh)
+        if not isinstance(d, dict):
+            raise ValueError("top level must be an object with nodes, matrix, offset")
+        return Readout.from_json(d)
+    except NetlistError as exc:
+        raise NetlistError(f"{p}: {exc}") from None
+    except (ValueError, KeyError, TypeError, RecursionError, OSError) as exc:
+        raise NetlistError(f"{p}: not a readout map ({type(exc).__name__}: {str(exc)[:200]})") from None
+
+
+def _split_params(s: str) -> tuple:
+    """``.subckt NAME pins... [params:] a=1 b=2`` -> ("NAME pins...", "", "a=1 b=2")."""
+    rest = s.split(None, 1)[1] if len(s.split()) > 1 else ""
+    rest = re.sub(r"(?i)\bparams:\s*", " ", rest)
+    m = re.search(r"[A-Za-z_][A-Za-z0-9_]*\s*=", rest)
+    if not m:
+        return rest, "", ""
+    return rest[:m.start()], "", rest[m.start():]
+
+
+def _define_func(ev: Evaluator, s: str, where: str) -> None:
+    m = re.match(r"^\.func\s+([A-Za-z_][A-Za-z0-9_]*)\s*\(([^()]*)\)\s*=?\s*(.+)$", s.strip(), re.I)
+    if not m:
+        raise NetlistError(f"{where}: expected .func NAME(ARGS) {{EXPR}}")
+    body = m.group(3).strip()
+    if body.startswith("{") and body.endswith("}") or body.startswith("'") and body.endswith("'"):
+        body = body[1:-1]
+    args = [a.strip() for a in m.group(2).split(",") if a.strip()]
+    ev.define_func(m.group(1), args, body, where)
+
+
+def _tran(toks: list, where: str, ev: Evaluator) -> dict:
+    """``tran step stop [tstart [tmax]] [uic]`` (toks without the card name)."""
+    vals, uic = [], False
+    for t in toks:
+        if t.lower() == "uic":
+            uic = True
+        else:
+            vals.append(_value(t, ev, where))
+    if len(vals) < 2:
+        raise NetlistError(f"{where}: .tran needs step and stop times")
+    if len(vals) > 4:
+        raise NetlistError(f"{where}: .tran takes step stop [tstart [tmax]] [uic], got {len(vals)} numbers")
+    step, stop = vals[0], vals[1]
+    start = vals[2] if len(vals) > 2 else 0.0
+    tmax = vals[3] if len(vals) > 3 else None
+    if step <= 0:
+        raise NetlistError(f"{where}: .tran step must be > 0, got {step:g}")
+    if start < 0:
+        raise NetlistError(f"{where}: .tran tstart must be >= 0, got {start:g}")
+    if stop <= start:
+        raise NetlistError(f"{where}: .tran stop {stop:g} must be after the start {start:g}")
+    if tmax is not None and tmax <= 0:
+        raise NetlistError(f"{where}: .tran tmax must be > 0, got {tmax:g}")
+    a = {"type": "tran", "step": step, "stop": stop, "start": start, "uic": uic}
+    if tmax:
+        a["tmax"] = tmax
+    return a
+
+
+def _control_line(nl: Netlist, line: _Line) -> None:
+    """A line inside ``.control`` ... ``.endc``: ``tran``/``op`` become analyses; nothing is ever executed."""
+    toks = line.text.split()
+    cmd = toks[0].lower()
+    if cmd == "tran":
+        nl.analyses.append(_tran(toks[1:], line.where, Evaluator()))
+    elif cmd == "op":
+        nl.analyses.append({"type": "op"})
+
+
+def _vassign(toks: list, where: str, card: str, net) -> dict:
+    """``V(node)=value ...`` pairs."""
+    out, i = {}, 0
+    while i < len(toks):
+        if (toks[i].upper() == "V" and i + 5 < len(toks) and toks[i + 1] == "(" and toks[i + 3] == ")"
+                and toks[i + 4] == "="):
+            out[net(toks[i + 2])] = parse_number(toks[i + 5], where)
+            i += 6
+        else:
+            raise NetlistError(f"{where}: {card} expects V(node)=value, got {toks[i]!r}")
+    return out
+
+
+def _card(ctx: _Ctx, line: _Line, prefix: str, netmap, depth: int, ev: Evaluator):
+    nl, names = ctx.nl, ctx.names
+    where = line.where
+    s = _substitute(line.text, ev, where)
+    toks = _tokens(s)
+    if not toks:
+        return
+    head = toks[0]
+    low = head.lower()
+
+    def net(raw):
+        key = raw.lower()
+        if key in ("0", "gnd", "gnd!"):
+            return GROUND
+        if netmap is not None:
+            if key in netmap:
+                return netmap[key]
+            if key in ctx.globals:
+                return names.net(key)
+            return names.net(prefix + key)
+        return names.net(key)
+
+    def cname(kind, raw):
+        nm = raw if _SAFE.match(raw) else kind + re.sub(r"[^A-Za-z0-9_]", "_", raw[1:])
+        if nm[0].upper() != kind:
+            nm = kind + nm
+        if prefix:
+            nm = f"{kind}{prefix}{nm[1:]}"
+        if nm.upper() in nl._names:
+            raise NetlistError(f"{where}: duplicate element name {raw!r}")
+        return nm
+
+    if low.startswith("."):
+        if depth and low not in (".model", ".param", ".params"):
+            return      # other control cards inside a subcircuit definition are ignored
+        if low == ".op":
+            nl.analyses.append({"type": "op"})
+        elif low == ".tran":
+            nl.analyses.append(_tran(toks[1:], where, ev))
+        elif low in (".options", ".option", ".opt"):
+            rest = toks[1:]
+            i = 0
+            while i < len(rest):
+                if i + 2 < len(rest) + 1 and i + 1 < len(rest) and rest[i + 1] == "=":
+                    if i + 2 >= len(rest):
+                        raise NetlistError(f"{where}: option {rest[i]} has no value")
+                    key = safe_name(rest[i]).lower()
+                    try:
+                        nl.options[key] = parse_number(rest[i + 2], where)
+                    except NetlistError:
+                        nl.options[key] = safe_name(rest[i + 2]).lower()
+                    i += 3
+                else:
+                    nl.options[safe_name(rest[i]).lower()] = 1
+                    i += 1
+        elif low == ".model":
+            if len(toks) < 3:
+                raise NetlistError(f"{where}: .model needs a name and a type")
+            mname, mtype = safe_name(toks[1]).lower(), toks[2].upper()
+            if mtype != "D":
+                raise NetlistError(f"{where}: model type {toks[2]} is not supported (only D)")
+            if mname in nl.models and not depth:
+                raise NetlistError(f"{where}: .model {mname} defined twice")
+            nl.models[mname] = ("D", _params(toks[3:], where, ev))
+        elif low in (".param", ".params"):     # inside a subcircuit: local parameters (the scope is ``ev``)
+            for name, expr in _assignments(line.text.split(None, 1)[1] if len(line.text.split()) > 1 else "",
+                                           where):
+                ev.params[name] = ev.evaluate(expr, where)
+        elif low in _IGNORED:
+            return
+        elif low == ".temp":
+            vals = [_value(t, ev, where) for t in toks[1:]]
+            if len(vals) != 1 or vals[0] != NOMINAL_TEMP:
+                raise NetlistError(f"{where}: .temp {' '.join(toks[1:])}: only the nominal {NOMINAL_TEMP:g} C is "
+                                   "supported (device temperature dependence is not modelled)")
+        elif low == ".nodeset":
+            nl.meta.setdefault("nodeset", {}).update(_vassign(toks[1:], where, ".nodeset", net))
+        elif low == ".ic":
+            nl.meta.setdefault("ic", {}).update(_vassign(toks[1:], where, ".ic", net))
+        elif low in (".include", ".inc", ".lib"):
+            raise NetlistError(f"{where}: {low} inside a subcircuit is not supported")
+        else:
+            raise NetlistError(f"{where}: unknown control card {head}")
+        return
+    kind = head[0].upper()
+    if kind in ("R", "C", "L"):
+        _passive(ctx, toks, where, kind, head, net, cname, ev)
+    elif kind in ("V", "I"):
+        if len(toks) < 3:
+            raise NetlistError(f"{where}: source {head} needs two nodes")
+        dc, wave = _source(toks[3:], where, ev)
+        nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), dc, wave=wave))
+    elif kind == "D":
+        if len(toks) < 4:
+            raise NetlistError(f"{where}: diode {head} needs anode, cathode and a model name")
+        extra = [t for t in toks[4:] if t.lower() != "off"]
+        if extra:
+            raise NetlistError(f"{where}: diode {head}: unexpected {' '.join(extra)!r} (area and instance "
+                               "parameters are not supported)")
+        nl.add(Component("D", cname("D", head), (net(toks[1]), net(toks[2])), model=safe_name(toks[3]).lower()))
+    elif kind in ("E", "G"):
+        if len(toks) < 6:
+            raise NetlistError(f"{where}: {kind} element {head} needs four nodes and a gain")
+        if toks[3].upper() in ("POLY", "VALUE", "TABLE") or toks[5].upper() in ("POLY",):
+            raise NetlistError(f"{where}: nonlinear controlled source {head} is not supported")
+        if len(toks) > 6:
+            raise NetlistError(f"{where}: {head}: unexpected {' '.join(toks[6:])!r} after the gain")
+        val = _value(toks[5], ev, where)
+        nl.add(Component(kind, cname(kind, head), tuple(net(t) for t in toks[1:5]), val))
+    elif kind == "X":
+        _instance(ctx, line, s, toks, prefix, net, depth, ev)
+    else:
+        raise NetlistError(f"{where}: element {head!r} (kind {kind}) is not supported "
+                           f"(R, C, L, V, I, D, E, G, X)")
+
+
+_PASSIVE_KEYS = {"ic", "m", "scale", "tc", "tc1", "tc2", "temp", "dtemp", "r", "c", "l"}
+
+
+def _passive(ctx, toks, where, kind, head, net, cname, ev):
+    nl = ctx.nl
+    if len(toks) < 4:
+        raise NetlistError(f"{where}: {kind} element {head} needs two nodes and a value")
+    rest = toks[3:]
+    if len(rest) >= 3 and rest[1] == "=" and rest[0].lower() == kind.lower():    # R1 a b r=1k
+        rest = [rest[2]] + rest[3:]
+    val = _value(rest[0], ev, where)
+    kw, i = {}, 1
+    while i < len(rest):
+        key = rest[i].lower()
+        if i + 2 < len(rest) + 1 and i + 1 < len(rest) and rest[i + 1] == "=" and key in _PASSIVE_KEYS:
+            if i + 2 >= len(rest):
+                raise NetlistError(f"{where}: {head}: {rest[i]} has no value")
+            vals = [_value(rest[i + 2], ev, where)]
+            i += 3
+            if key == "tc":      # tc=tc1[,tc2]
+                while i < len(rest) and _NUM.match(rest[i]):
+                    vals.append(_value(rest[i], ev, where))
+                    i += 1
+            if key in kw:
+                raise NetlistError(f"{where}: {head}: {key} given twice")
+            kw[key] = vals
+        else:
+            raise NetlistError(f"{where}: unexpected token {rest[i]!r} on {head}")
+    if ("temp" in kw or "dtemp" in kw) and any(k in kw for k in ("tc", "tc1", "tc2")) and \
+            (kw.get("dtemp", [0.0])[0] != 0.0 or kw.get("temp", [NOMINAL_TEMP])[0] != NOMINAL_TEMP):
+        raise NetlistError(f"{where}: {head}: temperature coefficients away from the nominal "
+                           f"{NOMINAL_TEMP:g} C are not modelled")
+    m = kw.get("m", [1.0])[0]
+    if m <= 0:
+        raise NetlistError(f"{where}: {head}: multiplier m = {m:g} must be > 0")
+    scale = kw.get("scale", [1.0])[0]
+    if scale <= 0:
+        raise NetlistError(f"{where}: {head}: scale = {scale:g} must be > 0")
+    val = val * scale
+    val = val / m if kind in ("R", "L") else val * m
+    meta = {}
+    if "ic" in kw:
+        if kind == "R":
+            raise NetlistError(f"{where}: {head}: IC= applies to C and L only")
+        meta["ic"] = kw["ic"][0]
+    if kind == "R" and val < 0:
+        # a negative resistor is the negative conductance G a b a b -1/|R| (the IR's form, see netlist.ir)
+        a, b = net(toks[1]), net(toks[2])
+        name = cname("G", "G" + head)
+        nl.add(Component("G", name, (a, b, a, b), 1.0 / val, meta={"spice_name": head, "spice_card": "R"}))
+        return
+    if val == 0:
+        raise NetlistError(f"{where}: {head} value is 0" + (" (a zero resistor: use a 0 V source)"
+                                                            if kind == "R" else ""))
+    if val < 0:
+        raise NetlistError(f"{where}: {head} value must be > 0, got {val:g} (negative {kind} is not supported)")
+    nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), val, meta=meta))
+
+
+def _instance(ctx, line, s, toks, prefix, net, depth, ev):
+    where = line.where
+    head = toks[0]
+    if depth > 20:
+        raise NetlistError(f"{where}: subcircuits nested more than 20 deep")
+    # split "X1 a b sub [params:] r=2k" into connections + name and the overrides
+    rest = s.split(None, 1)[1] if len(s.split()) > 1 else ""
+    rest = re.sub(r"(?i)\bparams:\s*", " ", rest)
+    m = re.search(r"[A-Za-z_][A-Za-z0-9_]*\s*=", rest)
+    over = _assignments(rest[m.start():], where) if m else []
+    plain = [t for t in _tokens(rest[:m.start()] if m else rest) if t not in ("(", ")")]
+    if not plain:
+        raise NetlistError(f"{where}: instance {head} needs nodes and a subcircuit name")
+    sname = plain[-1].lower()
+    if sname not in ctx.subckts:
+        raise NetlistError(f"{where}: subcircuit {plain[-1]!r} is not defined")
+    pins, inner, defline, defaults = ctx.subckts[sname]
+    conn = plain[:-1]
+    if len(conn) != len(pins):
+        raise NetlistError(f"{where}: {head} connects {len(conn)} nodes, {sname} has {len(pins)} pins")
+    known = {n for n, _ in defaults}
+    given = {}
+    for name, expr in over:
+        if name not in known:
+            raise NetlistError(f"{where}: {head}: subcircuit {sname} has no parameter {name!r}")
+        given[name] = ev.evaluate(expr, where)     # overrides are evaluated in the caller's scope
+    local = {}
+    for name, expr in defaults:                    # defaults may use earlier parameters (overridden or not)
+        local[name] = given[name] if name in given else ev.child(local).evaluate(expr, defline.where)
+    inner_ev = ev.child(local)
+    inst = re.sub(r"[^a-z0-9_]", "_", head.lower())
+    mp = {p: net(c) for p, c in zip(pins, conn)}
+    for ln2 in inner:
+        _card(ctx, ln2, prefix=f"{prefix}{inst}_", netmap=mp, depth=depth + 1, ev=inner_ev)
 
 
 _ROLE_PATTERNS = [("R", re.compile(r"^RS(\d+)_"), "star"), ("D", re.compile(r"^DR(\d+)$"), "diode"),
@@ -260,143 +773,3 @@ def infer_roles(nl: Netlist) -> None:
                 c.role = role
                 c.meta.setdefault("branch" if role == "branch" else "row", int(m.group(1)))
                 break
-
-
-def _card(nl, ln, s, src, names, subckts, prefix, netmap, depth):
-    where = f"{src}:{ln}"
-    toks = _tokens(s)
-    head = toks[0]
-    low = head.lower()
-
-    def net(raw):
-        key = raw.lower()
-        if netmap is not None:
-            if key in netmap:
-                return netmap[key]
-            if key in ("0", "gnd", "gnd!"):
-                return GROUND
-            return names.net(prefix + key)
-        return names.net(key)
-
-    def cname(kind, raw):
-        nm = raw if _SAFE.match(raw) else kind + re.sub(r"[^A-Za-z0-9_]", "_", raw[1:])
-        if prefix:
-            nm = f"{kind}{prefix}{nm[1:]}" if nm[0].upper() == kind else f"{kind}{prefix}{nm}"
-        if nm.upper() in nl._names:
-            raise NetlistError(f"{where}: duplicate element name {raw!r}")
-        return nm
-
-    if low.startswith("."):
-        if depth and low != ".model":
-            return      # control cards inside a subcircuit definition are ignored
-        if low in (".op",):
-            nl.analyses.append({"type": "op"})
-        elif low == ".tran":
-            vals, uic = [], False
-            for t in toks[1:]:
-                if t.lower() == "uic":
-                    uic = True
-                else:
-                    vals.append(parse_number(t, where))
-            if len(vals) < 2:
-                raise NetlistError(f"{where}: .tran needs step and stop times")
-            step, stop = vals[0], vals[1]
-            start = vals[2] if len(vals) > 2 else 0.0
-            tmax = vals[3] if len(vals) > 3 else None
-            if step <= 0:
-                raise NetlistError(f"{where}: .tran step must be > 0, got {step:g}")
-            if stop <= start:
-                raise NetlistError(f"{where}: .tran stop {stop:g} must be after the start {start:g}")
-            a = {"type": "tran", "step": step, "stop": stop, "start": start, "uic": uic}
-            if tmax:
-                a["tmax"] = tmax
-            nl.analyses.append(a)
-        elif low in (".options", ".option", ".opt"):
-            rest = toks[1:]
-            i = 0
-            while i < len(rest):
-                if i + 2 < len(rest) + 1 and i + 1 < len(rest) and rest[i + 1] == "=":
-                    key = rest[i].lower()
-                    try:
-                        nl.options[key] = parse_number(rest[i + 2], where)
-                    except NetlistError:
-                        nl.options[key] = rest[i + 2]
-                    i += 3
-                else:
-                    nl.options[rest[i].lower()] = 1
-                    i += 1
-        elif low == ".model":
-            if len(toks) < 3:
-                raise NetlistError(f"{where}: .model needs a name and a type")
-            mname, mtype = toks[1].lower(), toks[2].upper()
-            if mtype != "D":
-                raise NetlistError(f"{where}: model type {mtype} is not supported (only D)")
-            params = _params(toks[3:], where)
-            nl.models[mname] = ("D", params)
-        elif low in _IGNORED:
-            return
-        elif low == ".nodeset":
-            # V(node)=value hints (initial Newton guess); kept in meta["nodeset"]
-            rest = [t for t in toks[1:]]
-            i = 0
-            ns = nl.meta.setdefault("nodeset", {})
-            while i < len(rest):
-                if rest[i].upper() == "V" and i + 4 < len(rest) and rest[i + 1] == "(" and rest[i + 3] == ")" \
-                        and rest[i + 4] == "=" and i + 5 < len(rest):
-                    ns[net(rest[i + 2])] = parse_number(rest[i + 5], where)
-                    i += 6
-                else:
-                    raise NetlistError(f"{where}: .nodeset expects V(node)=value, got {rest[i]!r}")
-        elif low == ".ic":
-            raise NetlistError(f"{where}: .ic is not supported; use uic and explicit sources")
-        else:
-            raise NetlistError(f"{where}: unknown control card {head}")
-        return
-    kind = head[0].upper()
-    if kind in ("R", "C", "L"):
-        if len(toks) < 4:
-            raise NetlistError(f"{where}: {kind} element {head} needs two nodes and a value")
-        val = parse_number(toks[3], where)
-        for t in toks[4:]:
-            if t.lower().startswith(("tc", "ic", "m", "temp", "dtemp", "scale", "=")) or _NUM.match(t):
-                continue
-            raise NetlistError(f"{where}: unexpected token {t!r} on {head}")
-        if val <= 0:
-            raise NetlistError(f"{where}: {head} value must be > 0, got {val:g}")
-        nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), val))
-    elif kind in ("V", "I"):
-        if len(toks) < 3:
-            raise NetlistError(f"{where}: source {head} needs two nodes")
-        dc, wave = _source(toks[3:], where)
-        nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), dc, wave=wave))
-    elif kind == "D":
-        if len(toks) < 4:
-            raise NetlistError(f"{where}: diode {head} needs anode, cathode and a model name")
-        nl.add(Component("D", cname("D", head), (net(toks[1]), net(toks[2])), model=toks[3].lower()))
-    elif kind in ("E", "G"):
-        if len(toks) < 6:
-            raise NetlistError(f"{where}: {kind} element {head} needs four nodes and a gain")
-        if toks[3].upper() in ("POLY", "VALUE", "TABLE") or toks[5].upper() in ("POLY",):
-            raise NetlistError(f"{where}: nonlinear controlled source {head} is not supported")
-        val = parse_number(toks[5], where)
-        nl.add(Component(kind, cname(kind, head), tuple(net(t) for t in toks[1:5]), val))
-    elif kind == "X":
-        if depth > 20:
-            raise NetlistError(f"{where}: subcircuits nested more than 20 deep")
-        plain = [t for t in toks[1:] if t not in ("(", ")")]
-        if not plain:
-            raise NetlistError(f"{where}: instance {head} needs nodes and a subcircuit name")
-        sname = plain[-1].lower()
-        if sname not in subckts:
-            raise NetlistError(f"{where}: subcircuit {plain[-1]!r} is not defined")
-        pins, inner, _ = subckts[sname]
-        conn = plain[:-1]
-        if len(conn) != len(pins):
-            raise NetlistError(f"{where}: {head} connects {len(conn)} nodes, {sname} has {len(pins)} pins")
-        inst = re.sub(r"[^a-z0-9_]", "_", head.lower())
-        mp = {p: net(c) for p, c in zip(pins, conn)}
-        for ln2, s2 in inner:
-            _card(nl, ln2, s2, src, names, subckts, prefix=f"{prefix}{inst}_", netmap=mp, depth=depth + 1)
-    else:
-        raise NetlistError(f"{where}: element {head!r} (kind {kind}) is not supported "
-                           f"(R, C, L, V, I, D, E, G, X)")

@@ -258,3 +258,33 @@ def _check_range(arr: ArrayProblem, gmin: float, gmax: float) -> None:
             raise RangeError(f"shaping resistor {a}-{b} ({arr.branches.role[k]}) needs {1 / g[k]:.4g} ohm, outside "
                              f"[{1 / gmax:.4g}, {1 / gmin:.4g}] ohm; the Hessian spans a dynamic range of "
                              f"{g.max() / g.min():.3g}")
+
+
+def row_multiplier_readout(arr: ArrayProblem, volts_per_unit: float):
+    """Multipliers of the array's rows, in the units of the reduced QP (the one SignSplit took: min 1/2 z'Ht z
+    s.t. A z <= / = b), as a linear map of node voltages: returns (nodes, M) with y (rows,) = M @ V(nodes) (V),
+    M sparse (rows, 2n + rows), nodes = the 2n array nodes then the row centres ``c<i>``.
+
+    Derivation (KCL of the array; paper eqs. 8–11). Row i is a star of conductances W_ik (S) from its centre c_i
+    to the array nodes v_k, and a negative conductance -S_i (S_i = sum_k W_ik) from its tail (c_i, or the diode's
+    cathode) to V_in,i. The current leaving the centre through the negative resistor (diode) is
+    I_i = sum_k W_ik (v_k - c_i) = S_i lambda_i with lambda_i = W_i v / S_i - c_i (V), exactly, whatever the
+    diode does. KCL at the array nodes reads H_nodes v + W' lambda = 0 (H_nodes: star natural Hessian, eq. 11,
+    plus the shaping branches). With v = s nu (s = volts_per_unit) and nu = T z (T = [I; -I], the split rows),
+    T' H_nodes T = kappa Ht and W_i T = alpha_i a_i (alpha_i: the total row scale of RowScaling and rescale_rows;
+    a split row has W_i T = 0, so its multiplier drops out), projecting with T' gives
+    Ht z + sum_i a_i' (alpha_i lambda_i / (kappa s)) = 0: the reduced QP's stationarity with
+    y_i = alpha_i lambda_i / (kappa s). An inequality row's diode conducts forward only, so y_i >= 0, and it
+    carries current only when W_i v = S_i V_in,i (row active): complementarity. Exact for the "exact" Hessian
+    shaping (kappa Ht realized to rounding); for "paper" shaping the circuit's Hessian differs from kappa Ht by the
+    stated O(1/d) error and these are the multipliers of the realized QP."""
+    W = sp.csr_matrix(arr.W)
+    r, N = W.shape
+    S = arr.row_sums()
+    alpha = np.asarray(arr.info.get("row_scale", np.ones(r)), dtype=float)
+    k = alpha / (arr.kappa * float(volts_per_unit))
+    star = sp.diags(k / S) @ W
+    centre = sp.diags(-k)
+    M = sp.hstack([star, centre]).tocsr()
+    nodes = [arr.node_name(j) for j in range(N)] + [f"c{i}" for i in range(r)]
+    return nodes, M

@@ -138,6 +138,13 @@ class OneSidedRows(Reduction):
             eq_blocks.append(sp.csr_matrix((np.ones(eqb.size), (np.arange(eqb.size), eqb)), shape=(eqb.size, n)))
             eq_rhs.append(qp.ub[eqb])
             eq_origin += [("fixed", int(j)) for j in eqb]
+            if keep_eq.size:
+                # a fixed variable can make kept A_eq rows dependent (e.g. x_j = c stated twice): drop those too,
+                # or the array's negative-resistor loops are singular
+                both = independent_rows(sp.vstack(eq_blocks).tocsr(), np.concatenate(eq_rhs))
+                if both.size < len(eq_origin):
+                    M, r = sp.vstack(eq_blocks).tocsr(), np.concatenate(eq_rhs)
+                    eq_blocks, eq_rhs, eq_origin = [M[both]], [r[both]], [eq_origin[i] for i in both]
         out = QP(qp.H, qp.f, sp.vstack(blocks).tocsr(), np.concatenate(rhs), sp.vstack(eq_blocks).tocsr(),
                  np.concatenate(eq_rhs), c0=qp.c0, name=qp.name,
                  meta={**qp.meta, "row_origin": origin, "eq_origin": eq_origin})
@@ -195,3 +202,30 @@ class ShiftLinearTerm(Reduction):
         out = QP(qp.H, None, qp.A_ineq, qp.b_ineq - qp.A_ineq @ x0 if qp.p else qp.b_ineq, qp.A_eq,
                  qp.b_eq - qp.A_eq @ x0 if qp.q else qp.b_eq, c0=c0, name=qp.name, meta=dict(qp.meta))
         return out, AffineMap(sp.identity(n, format="csr"), x0)
+
+
+def original_multiplier_maps(qp: QP, row_origin: list) -> dict:
+    """Selection maps from the multipliers of the reduced rows (the array's rows, labelled by ``row_origin`` as
+    OneSidedRows and SignSplit label them) to the original QP's: {group: sparse (size, len(row_origin))} for the
+    groups "ineq" (p), "eq" (q), "lb" (n), "ub" (n), "fixed" (n) that have rows.
+
+    Steps: ShiftLinearTerm and ChangeOfVariables keep every row's multiplier (the rows are the same constraints
+    in shifted / reparametrized variables: w = L'x turns H x + f + A'y = 0 into L^-1 (H x + f + A'y) = 0 with the
+    same y). OneSidedRows: a finite A_ineq row keeps its multiplier (rows with b = +inf get 0); the row x_j <= ub_j
+    is y_ub[j], the row -x_j <= -lb_j is y_lb[j]; a kept A_eq row keeps its multiplier, a dropped (linearly
+    dependent) one gets 0 (the kept rows carry its force); a fixed variable (lb = ub) gets the free-sign
+    multiplier of x_j = ub_j in "fixed" (y_ub = max(fixed, 0), y_lb = max(-fixed, 0)). The sign split's rows
+    [I I] nu = 0 are internal to the array (no constraint of the QP) and map nowhere."""
+    sizes = {"ineq": qp.p, "eq": qp.q, "lb": qp.n, "ub": qp.n, "fixed": qp.n}
+    key = {"A_ineq": "ineq", "A_eq": "eq", "lb": "lb", "ub": "ub", "fixed": "fixed"}
+    rows = {g: ([], []) for g in sizes}
+    for i, (kind, idx) in enumerate(row_origin):
+        g = key.get(kind)
+        if g is not None:
+            rows[g][0].append(int(idx))
+            rows[g][1].append(i)
+    out = {}
+    for g, (dst, src) in rows.items():
+        if sizes[g] and dst:
+            out[g] = sp.csr_matrix((np.ones(len(dst)), (dst, src)), shape=(sizes[g], len(row_origin)))
+    return out

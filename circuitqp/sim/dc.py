@@ -15,8 +15,11 @@ a linear complementarity problem  w = q + M i  with q = -v0, M = -Z. Two methods
   the sparse MNA: each iteration solves the MNA with on-diodes as 0-V branches and off-diodes open (one sparse LU),
   then flips every diode that violates its law (off with v > 0, on with i < 0) while the number of violations
   falls, and one diode at a time (Murty's least-index rule, finite for P-matrix LCPs) when it stalls. Memory and
-  time scale with the MNA's nonzeros. It falls back to Lemke on cycling or a singular state when the diode count
-  allows, else raises SimulationError.
+  time scale with the MNA's nonzeros. Without a warm start it starts from an interior-point classification
+  (:func:`_interior_point`: a primal-dual path on the same MNA, one sparse LU per Newton step, 9-15 steps at any
+  size) and flips the least confident violated diodes first; an all-off start is the fallback. It falls back to
+  Lemke on cycling or a singular state when the diode count allows, else raises SimulationError.
+  :func:`solve_dc_array` solves a synthesis array without building its Netlist (same result).
 
 The diode states found are used for one final exact linear solve and checked (i >= 0 on, v <= 0 off: the
 active-set method to ACTIVE_SET_TOL = 1e-9 of the diode's local voltage scale and the circuit's current scale,
@@ -24,7 +27,9 @@ both methods to 1e-7 relative at the end). No QP solver is involved.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 import scipy.linalg as sla
@@ -39,7 +44,7 @@ from circuitqp.netlist.ir import GROUND, Netlist
 class DCResult:
     """DC operating point. ``voltages`` node -> V (ground included as 0); ``currents`` V/E/L/D name -> A
     (V sources: current into the + terminal through the source); ``diode_on`` D name -> bool; ``pivots``: Lemke
-    pivots, or the active-set method's sparse linear solves."""
+    pivots, or the active-set method's sparse linear solves (with a cold interior-point start: its LUs included)."""
 
     voltages: dict
     currents: dict
@@ -59,7 +64,9 @@ class _MNA:
 
     def __init__(self, nl: Netlist, source_scale: float = 1.0):
         self.nl = nl
-        self.nodes = nl.nodes()
+        nets = dict.fromkeys(chain.from_iterable([c.nodes for c in nl.components]))   # = Netlist.nodes()
+        nets.pop(GROUND, None)
+        self.nodes = list(nets)
         self.idx = {n: i for i, n in enumerate(self.nodes)}
         nn = len(self.nodes)
         branch = [c for c in nl.components if c.kind in ("V", "E", "L")]
@@ -244,11 +251,15 @@ LEMKE_LIMIT = 300          # method="auto": Lemke up to this many diodes, the sp
 LEMKE_FALLBACK_LIMIT = 3000   # the active-set method falls back to Lemke (dense Z) up to this many diodes
 LEMKE_FALLBACK_ENTRIES = 25_000_000   # ... and while the dense (MNA size x diodes) port solve fits (~200 MB)
 BLOCK_BUDGET = 10             # active set: block steps allowed without a new fewest-violations record
+GUIDED_STEPS = 60             # active set from an interior-point start: least-confident-first steps before the
+                              # ordinary block rule takes over
+IP_MAX_ITER = 60              # interior-point classification: Newton steps (one sparse LU each)
+IP_MU_TOL = 1e-15             # ... stops at mean complementarity i*w below this x (voltage scale)^2
 ACTIVE_SET_TOL = 1e-9         # active set: relative violation (of i >= 0, v <= 0) accepted as satisfied
 
 
 def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True, method: str = "auto",
-             initial_on=None, max_iter: int = 1000) -> DCResult:
+             initial_on=None, max_iter: int = 1000, cold_start: str = "interior") -> DCResult:
     """Exact DC operating point of ``nl`` with every D treated as an ideal diode (SI units).
 
     ``source_scale`` multiplies every independent source (the operating point is then scaled exactly, since the
@@ -256,28 +267,47 @@ def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True, method:
     #diodes^2 memory), "active_set" (sparse, one MNA LU per iteration) or "auto" (Lemke up to LEMKE_LIMIT
     diodes). ``initial_on``: starting diode states for the active-set method (dict D name -> bool, or a bool
     array in netlist order), e.g. a previous operating point of a similar circuit; ``max_iter`` bounds its
-    iterations. Raises InfeasibleError when no consistent diode state exists (Lemke's ray), SimulationError
-    when the active-set method does not converge and the circuit is too large for Lemke."""
+    iterations. ``cold_start`` (active-set method without ``initial_on``): "interior" (default) classifies the
+    diodes by a primal-dual interior-point path on the same MNA (:func:`_interior_point`) and pivots from there,
+    least confident diodes first; "off" starts from all diodes off. Raises InfeasibleError when no consistent
+    diode state exists (Lemke's ray), SimulationError when the active-set method does not converge and the
+    circuit is too large for Lemke."""
     if method not in ("auto", "lemke", "active_set"):
         raise InputError(f"solve_dc method {method!r}: use 'auto', 'lemke' or 'active_set'")
+    if cold_start not in ("interior", "off"):
+        raise InputError(f"solve_dc cold_start {cold_start!r}: use 'interior' or 'off'")
     if check:
         nl.check()
     m = _MNA(nl, source_scale)
-    lu = m.factor()
-    x0 = lu.solve(m.u)
     nd = len(m.diodes)
+    use_lemke = nd > 0 and (method == "lemke" or (method == "auto" and nd <= LEMKE_LIMIT))
+    lu = x0 = None
+    if nd == 0 or use_lemke or initial_on is None:
+        # the all-off solution (a warm-started active-set solve factors its own start state instead; a singular
+        # circuit raises SingularCircuitError there as here)
+        lu = m.factor()
+        x0 = lu.solve(m.u)
     pivots = 0
     if nd:
-        use_lemke = method == "lemke" or (method == "auto" and nd <= LEMKE_LIMIT)
         res = None
         if not use_lemke:
-            res = _active_set(m, x0, _initial_states(m, initial_on), max_iter)
+            if initial_on is None and cold_start == "interior":
+                ip = _interior_point(m, x0)
+                if ip is not None:
+                    res = _active_set(m, x0, ip[0], min(max_iter, 2 * GUIDED_STEPS), confidence=ip[1])
+                    if res is not None:
+                        res = res[:3] + (res[3] + ip[2],)
+            if res is None:
+                res = _active_set(m, x0, _initial_states(m, initial_on), max_iter)
             if res is None:
                 if nd > LEMKE_FALLBACK_LIMIT or nd * m.N > LEMKE_FALLBACK_ENTRIES:
                     raise SimulationError(f"ideal DC: the active-set method found no consistent state of the {nd} "
                                           f"diodes in {max_iter} iterations (cycling or singular states); too many "
                                           f"diodes for the Lemke fallback (limit {LEMKE_FALLBACK_LIMIT} diodes, "
                                           f"{LEMKE_FALLBACK_ENTRIES:.3g} port-solve entries)")
+                if lu is None:
+                    lu = m.factor()
+                    x0 = lu.solve(m.u)
                 use_lemke = True
         if use_lemke:
             x, cur, on, pivots = _lemke_dc(m, lu, x0)
@@ -334,19 +364,31 @@ def _lemke_dc(m: _MNA, lu, x0: np.ndarray):
     return x, cur, on, pivots
 
 
-def _active_set(m: _MNA, x0: np.ndarray, on: np.ndarray, max_iter: int):
+def _active_set(m: _MNA, x0: np.ndarray | None, on: np.ndarray, max_iter: int,
+                confidence: np.ndarray | None = None):
     """Block principal pivoting on the diode states in the sparse MNA (module docstring).
 
     Every diode violating its law is flipped while the number of violations falls (Judice-Pires; BLOCK_BUDGET
     extra block steps are allowed without a new record, then the most violated diode alone is flipped); a block
     whose state is singular (dependent conducting rows) is halved, most violated diodes first; a repeated state
-    switches to Murty's least-index single flips. States are solved by :class:`_StateSolver` (few LUs); the final
+    switches to Murty's least-index single flips. With ``confidence`` (nd,) (an interior-point classification's
+    |log10 i/w|, :func:`_interior_point`) the start is trusted: only the least confident violated diodes are flipped
+    (those within one decade of the least confident one) for up to GUIDED_STEPS steps, after which (or on a repeated
+    state) the rules above take over. States are solved by :class:`_StateSolver` (few LUs); the final
     state is re-solved with its own LU and re-checked. Returns (x (N,), currents (nd,), on, state solves) at a
     state satisfying i >= 0 (on) and v <= 0 (off) to ACTIVE_SET_TOL, or None when it cycles, meets only singular
     states, or exceeds ``max_iter`` state solves."""
     nd = len(m.diodes)
     nn = len(m.nodes)
-    vs = max(float(np.abs(x0[:nn]).max(initial=0.0)), float(np.abs(m.u).max(initial=0.0)), 1e-300)
+    ss = _StateSolver(m)
+    try:
+        x, cur = ss.exact(on)
+    except SingularCircuitError:
+        on = np.zeros(nd, bool)
+        x, cur = ss.exact(on)
+    # voltage scale: the all-off solution x0, or (warm start, x0 None) the start state's solution
+    vs = max(float(np.abs((x if x0 is None else x0)[:nn]).max(initial=0.0)), float(np.abs(m.u).max(initial=0.0)),
+             1e-300)
     gs = max(float(np.abs(m.Y.data).max(initial=0.0)), 1e-300)
     # flip / acceptance thresholds: violations below ACTIVE_SET_TOL are rounding-level and accepted. The current
     # test uses the circuit's current scale; the voltage test is local: an off diode's v is its row's constraint
@@ -355,13 +397,8 @@ def _active_set(m: _MNA, x0: np.ndarray, on: np.ndarray, max_iter: int):
     Bt = sp.csr_matrix(abs(m.B.T))
     ti = ACTIVE_SET_TOL * vs * gs
     best, budget, murty = nd + 1, BLOCK_BUDGET, False
+    guided = GUIDED_STEPS if confidence is not None else 0
     seen = set()
-    ss = _StateSolver(m)
-    try:
-        x, cur = ss.exact(on)
-    except SingularCircuitError:
-        on = np.zeros(nd, bool)
-        x, cur = ss.exact(on)
     exact = True
     solves = 1
     while solves <= max_iter:
@@ -387,7 +424,13 @@ def _active_set(m: _MNA, x0: np.ndarray, on: np.ndarray, max_iter: int):
             murty = True           # a repeated state: cycling -> least-index single flips from here
         seen.add(key)
         order = bad[np.argsort(-viol[bad], kind="stable")]   # most violated first
-        if murty:
+        if guided > 0 and not murty:
+            # near-correct start: a flip of a confidently classified diode would cascade along whole arcs (the
+            # violations there are caused by the few misclassified, weakly determined diodes): flip those first
+            guided -= 1
+            order = bad[np.argsort(confidence[bad], kind="stable")]
+            block = int(np.searchsorted(np.sort(confidence[bad]), confidence[order[0]] + 1.0, side="right"))
+        elif murty:
             order = bad[::-1]                          # largest index first
             block = 1
         elif bad.size < best:
@@ -419,6 +462,95 @@ def _active_set(m: _MNA, x0: np.ndarray, on: np.ndarray, max_iter: int):
             exact = ss.base is not None and np.array_equal(ss.base, on)
             break
     return None
+
+
+def _interior_point(m: _MNA, x0: np.ndarray, max_iter: int | None = None, mu_tol: float | None = None):
+    """Classify the ideal diodes by a primal-dual interior-point path (Mehrotra predictor-corrector) on the MNA.
+
+    Unknowns: MNA vector x (N,), diode currents i (nd,) and reverse voltages w (nd,) (V; currents scaled by the
+    median node conductance so both are in V); equations Y x - B i = u, w = -v = B' x, i * w = mu -> 0 with i, w > 0.
+    Each Newton step is one sparse LU of Y + B diag(i/w) B' (a diode becomes its companion conductance i/w, as in
+    SPICE's Newton step), so the cost is (steps) x (one MNA factorization) -- independent of how many diodes switch.
+    Monotone LCPs (the port matrix of a convex-QP array is PSD) keep Y + B G B' nonsingular for G > 0. The path is
+    followed until mu < IP_MU_TOL (voltage scale)^2 or it stalls. Returns (on, confidence, LUs): on = i > w,
+    confidence = |log10(i / w)| (nd,), or None when the first step fails (singular or non-finite). The result is
+    only a starting state: :func:`_active_set` makes it exact."""
+    max_iter = IP_MAX_ITER if max_iter is None else max_iter
+    mu_tol = IP_MU_TOL if mu_tol is None else mu_tol
+    nd, nn = len(m.diodes), len(m.nodes)
+    vs = max(float(np.abs(x0[:nn]).max(initial=0.0)), float(np.abs(m.u).max(initial=0.0)), 1e-300)
+    dg = np.abs(m.Y.diagonal()[:nn])
+    gs = float(np.median(dg[dg > 0])) if np.any(dg > 0) else 1.0
+    # grounded voltage sources fix their node: that node's row and the source's branch row drop out (known
+    # voltage to the right-hand side; the branch current only appears in that node's row)
+    keep = np.ones(m.N, bool)
+    fixed = np.zeros(m.N)
+    nbranch = {}
+    for c in m.nl.components:
+        if c.kind in ("V", "E", "L"):
+            for n in c.nodes[:2]:
+                nbranch[n] = nbranch.get(n, 0) + 1
+    for c in m.nl.components:
+        if c.kind == "V" and (c.nodes[0] == GROUND) != (c.nodes[1] == GROUND):
+            node = c.nodes[1] if c.nodes[0] == GROUND else c.nodes[0]
+            if nbranch[node] == 1:
+                r, j = m.idx[node], m.bidx[c.name]
+                keep[r] = keep[j] = False
+                fixed[r] = m.u[j] if c.nodes[1] == GROUND else -m.u[j]
+    kk = np.flatnonzero(keep)
+    kn = kk < nn                                          # kept node rows (A) scaled to V; branch rows are in V
+    Yf = sp.csr_matrix(m.Y)
+    Ys = sp.csc_matrix(sp.diags(np.where(kn, 1.0 / gs, 1.0)) @ Yf[kk][:, kk])
+    us = (m.u[kk] - Yf[kk] @ fixed) * np.where(kn, 1.0 / gs, 1.0)
+    Bf = sp.csr_matrix(m.B)
+    B = sp.csc_matrix(Bf[kk])
+    Bt = sp.csr_matrix(B.T)
+    wc = Bf.T @ fixed                                     # w = B' x: the fixed nodes' part
+    x = x0[kk].copy()
+    w = np.maximum(Bt @ x + wc, 0.0) + vs
+    i = np.full(nd, vs)
+    lus = 0
+    mu_prev = np.inf
+    stall = 0
+
+    def max_step(v, dv):
+        neg = dv < 0
+        return min(1.0, float(np.min(-v[neg] / dv[neg]))) if np.any(neg) else 1.0
+
+    for _ in range(max_iter):
+        r1 = Ys @ x - B @ i - us
+        r2 = w - Bt @ x - wc
+        mu = float(i @ w) / nd
+        res = max(float(np.abs(r1).max(initial=0.0)), float(np.abs(r2).max(initial=0.0)))
+        if mu < mu_tol * vs * vs and res < 1e-9 * vs:
+            break
+        stall = stall + 1 if mu > 0.5 * mu_prev else 0
+        if stall >= 3:
+            break
+        mu_prev = mu
+        K = sp.csc_matrix(Ys + B @ sp.diags(i / w) @ Bt)
+        try:
+            lu = spla.splu(K, permc_spec="COLAMD")
+        except RuntimeError:
+            break
+        lus += 1
+
+        def direction(rc):
+            dx = lu.solve(-r1 + B @ ((rc + i * r2) / w))
+            dw = Bt @ dx - r2
+            return dx, (rc - i * dw) / w, dw
+
+        dx, di, dw = direction(-i * w)                       # predictor (affine scaling)
+        a = min(max_step(i, di), max_step(w, dw))
+        sigma = (float((i + a * di) @ (w + a * dw)) / nd / mu) ** 3
+        dx, di, dw = direction(sigma * mu - i * w - di * dw)  # centring + second-order corrector
+        a = 0.995 * min(max_step(i, di), max_step(w, dw))
+        if not (np.all(np.isfinite(dx)) and a > 0):
+            break
+        x, i, w = x + a * dx, i + a * di, w + a * dw
+    if lus == 0 or not (np.all(np.isfinite(i)) and np.all(np.isfinite(w))):
+        return None
+    return i > w, np.abs(np.log10(i / w)), lus
 
 
 class _StateSolver:
@@ -501,7 +633,9 @@ class _StateSolver:
 
         S = c2t(X)
         try:
-            lu_s = sla.lu_factor(S)
+            with warnings.catch_warnings():      # a singular Schur complement is detected just below
+                warnings.simplefilter("ignore", sla.LinAlgWarning)
+                lu_s = sla.lu_factor(S)
         except (ValueError, np.linalg.LinAlgError):
             raise SingularCircuitError("singular diode state") from None
         d = np.abs(np.diag(lu_s[0]))
@@ -535,3 +669,55 @@ def _diode_currents(m: _MNA, x: np.ndarray, on: np.ndarray) -> np.ndarray:
     if k_on.size:
         cur[k_on] = x[m.N:m.N + k_on.size]
     return cur
+
+
+class _Part:
+    """A netlist element as :class:`_MNA` reads it (kind, name, nodes, value), without Component's validation:
+    for circuits generated here from validated data (:func:`solve_dc_array`)."""
+
+    __slots__ = ("kind", "name", "nodes", "value")
+
+    def __init__(self, kind, name, nodes, value):
+        self.kind, self.name, self.nodes, self.value = kind, name, nodes, value
+
+
+class _PartList:
+    """Duck-typed stand-in for a Netlist with ``components`` only."""
+
+    def __init__(self, components):
+        self.components = components
+
+
+def solve_dc_array(arr, vin: np.ndarray | None = None, initial_on=None, method: str = "auto",
+                   max_iter: int = 1000, cold_start: str = "interior") -> DCResult:
+    """Exact ideal DC of the array ``arr`` (a :class:`circuitqp.array.ArrayProblem` in siemens) with row inputs
+    ``vin`` (V, (rows,); default ``arr.v_in()``), without building its Netlist: the same elements, names and order
+    as ``arr.to_netlist(None, model, vin_override=vin)``, so the result equals ``solve_dc`` of that netlist (same
+    node and diode names: ``c<i>``, ``z<k>``/``zn<k>``, ``DR<i>``). For synthesis loops that only need the
+    operating point of each trial array (Component construction and validation dominate ``to_netlist``)."""
+    from circuitqp.array import EQ, INEQ
+    W = sp.csr_matrix(arr.W)
+    S = arr.row_sums()
+    vin = arr.v_in() if vin is None else np.asarray(vin, float)
+    names = [arr.node_name(k) for k in range(2 * arr.n)]
+    parts = []
+    add = parts.append
+    for i in range(arr.rows):
+        c = f"c{i}"
+        lo, hi = W.indptr[i], W.indptr[i + 1]
+        for k, g in zip(W.indices[lo:hi], W.data[lo:hi]):
+            add(_Part("R", f"RS{i}_{names[k]}", (c, names[k]), 1.0 / g))
+        tail = c
+        if arr.kind[i] == INEQ:
+            tail = f"m{i}"
+            add(_Part("D", f"DR{i}", (c, tail), None))
+        src = GROUND if vin[i] == 0.0 and arr.kind[i] == EQ else f"s{i}"
+        add(_Part("G", f"GN{i}", (tail, src, tail, src), float(-S[i])))
+        if src != GROUND:
+            add(_Part("V", f"VIN{i}", (src, GROUND), float(vin[i])))
+    br = arr.branches
+    for k in range(len(br)):
+        a, b = int(br.a[k]), int(br.b[k])
+        add(_Part("R", f"RB{k}", (arr.node_name(a), arr.node_name(b)), 1.0 / br.g[k]))
+    return solve_dc(_PartList(parts), check=False, method=method, initial_on=initial_on, max_iter=max_iter,
+                    cold_start=cold_start)

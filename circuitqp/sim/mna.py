@@ -196,8 +196,30 @@ class Circuit:
     def w(self, t: float, order: int = 0) -> np.ndarray:
         """Source waveform values (order 0) or right derivatives (order >= 1) at time t (s), shape (m,)."""
         if order == 0:
-            return np.array([wave.value(t) for wave in self.waves])
+            return self._w_fast(float(t))
         return np.array([wave.deriv(t, order) for wave in self.waves])
+
+    def _w_fast(self, t: float) -> np.ndarray:
+        """Waveform values with DC sources and PWL sources past their last corner taken from tables."""
+        from circuitqp.devices.waveforms import PWL, Waveform
+        prep = self.__dict__.get("_w_prep")
+        if prep is None or prep[0] is not self.waves or prep[1] != len(self.waves) or \
+                prep[5] != [id(w) for w in self.waves]:
+            const = np.array([type(w) is Waveform for w in self.waves], bool)
+            base = np.array([w.dc if c else 0.0 for w, c in zip(self.waves, const)])
+            var = np.flatnonzero(~const)
+            tend = np.array([self.waves[k].t[-1] if isinstance(self.waves[k], PWL) else np.inf for k in var])
+            vend = np.array([self.waves[k].v[-1] if isinstance(self.waves[k], PWL) else 0.0 for k in var])
+            prep = (self.waves, len(self.waves), base, var, (tend, vend), [id(w) for w in self.waves])
+            self._w_prep = prep
+        _, _, base, var, (tend, vend), _ = prep
+        out = base.copy()
+        if var.size:
+            done = t >= tend
+            out[var[done]] = vend[done]
+            for k in var[~done]:
+                out[k] = self.waves[k].value(t)
+        return out
 
     def u(self, t: float) -> np.ndarray:
         return self.U @ self.w(t)

@@ -125,9 +125,16 @@ class NgspiceWorker:
             except OSError as exc:
                 self._kill()
                 raise NgspiceError(f"ngspice worker died: {exc}") from None
-            status, payload = self._receive(
-                float(timeout) + _GRACE_S, f"ngspice did not finish within {timeout:g} s; its worker process was killed",
-                "ngspice worker process died during the run (crash inside ngspice)")
+            try:
+                status, payload = self._receive(
+                    float(timeout) + _GRACE_S,
+                    f"ngspice did not finish within {timeout:g} s; its worker process was killed",
+                    "ngspice worker process died during the run (crash inside ngspice)")
+            except NgspiceError:
+                raise
+            except BaseException:   # interrupted (KeyboardInterrupt, a signal): its late reply would be stale
+                self._kill()
+                raise
             if status == "err":
                 if self._proc is not None:
                     try:
@@ -144,8 +151,8 @@ atexit.register(_WORKER.close)
 
 
 def run_deck_isolated(text: str, timeout: float = 30.0) -> dict:
-    """:func:`circuitqp.sim.ngspice.run_deck` in the shared worker process (hard timeout, seconds)."""
-    return _WORKER.run_deck(text, timeout)
+    """:func:`circuitqp.sim.ngspice.run_deck` in the shared worker process (hard timeout, seconds > 0)."""
+    return _WORKER.run_deck(text, _check_timeout(timeout))
 
 
 def run_op_isolated(netlist, timeout: float = 30.0) -> dict:
@@ -153,6 +160,62 @@ def run_op_isolated(netlist, timeout: float = 30.0) -> dict:
     from circuitqp.sim.ngspice import _deck, _split_vectors
     nodes, _ = _split_vectors(run_deck_isolated(_deck(netlist), timeout)["vectors"])
     return {"0": 0.0, **{k: float(v[0]) for k, v in nodes.items()}}
+
+
+def run_transient_isolated(netlist_or_deck, step: float, stop: float, start: float = 0.0, tmax: float | None = None,
+                           uic: bool = False, timeout: float = 120.0, grid: bool = True,
+                           inner_timeout: float | None = None):
+    """ngspice transient in the killable worker process, as a :class:`circuitqp.sim.result.TransientResult`
+    (engine "ngspice"; nodes under their netlist names, lower case; branch currents as ``name#branch``).
+
+    ``netlist_or_deck``: a Netlist (its analyses are replaced by ``.tran step stop start [tmax] [uic]``) or complete
+    deck text (run as it is: it must hold its own ``.tran`` card; ``step``/``stop``/``start`` then only define the
+    output grid). Times in s; ``tmax`` caps ngspice's internal step (default ``step``); ``grid`` interpolates onto
+    start, start+step, ..., stop (linear) like the native engine. ``timeout`` (s) is a hard wall-clock limit: past
+    it the worker process is killed and restarted on the next call, and NgspiceError is raised; a crash inside
+    ngspice (SIGSEGV) also only ends the worker (NgspiceError "died"). ``inner_timeout`` (tests only) sets the
+    in-worker halt attempt separately. Errors keep their type (NetlistError for a deck ngspice rejects)."""
+    import time as _t
+
+    import numpy as np
+
+    from circuitqp.sim.ngspice import _split_vectors, tran_deck
+    from circuitqp.sim.result import TransientResult
+    from circuitqp.sim.transient import check_tran
+    step, stop, start = check_tran(step, stop, start)
+    timeout = _check_timeout(timeout)
+    t0 = _t.perf_counter()
+    res = _WORKER.run_deck(tran_deck(netlist_or_deck, step, stop, start, tmax or step, uic), timeout,
+                           inner_timeout=inner_timeout)
+    wall = _t.perf_counter() - t0
+    v = res["vectors"]
+    if "time" not in v:
+        raise NgspiceError("ngspice transient produced no time vector (does the deck hold a .tran card?)")
+    tt = np.real(v["time"])
+    nodes, branches = _split_vectors(v)
+    points = int(tt.size)
+    if grid:
+        from circuitqp.sim.transient import output_grid
+        tg = output_grid(step, stop, start)
+        nodes = {k: np.interp(tg, tt, a) for k, a in nodes.items()}
+        branches = {k: np.interp(tg, tt, a) for k, a in branches.items()}
+        tt = tg
+    return TransientResult(engine="ngspice", time=tt, nodes=nodes, branches=branches, stable=None,
+                           message="ok", counters={"points": points, "wall_s": wall, "isolated": True})
+
+
+def _check_timeout(timeout) -> float:
+    """``timeout`` as a finite number of seconds > 0 (InputError otherwise)."""
+    import math
+
+    from circuitqp.errors import InputError
+    try:
+        t = float(timeout)
+    except (TypeError, ValueError):
+        raise InputError(f"timeout {timeout!r}: must be a number of seconds") from None
+    if not math.isfinite(t) or t <= 0:
+        raise InputError(f"timeout {timeout!r}: must be a finite number of seconds > 0")
+    return t
 
 
 if __name__ == "__main__":   # pragma: no cover - the worker process

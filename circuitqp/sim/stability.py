@@ -24,6 +24,7 @@ class Verdict:
     states: dict = field(default_factory=dict)
     dynamic_order: int = 0
     threshold: float = 0.0
+    method: str = "dense"     # "dense" (all eigenvalues), "pencil" (dense QZ), "sparse" (shift-invert, partial)
 
     def unstable_modes(self) -> list:
         return [m for m in self.modes if m["unstable"]]
@@ -75,6 +76,8 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
         _, J = ckt.nonlinear(x_op)
         G = G + J
     st = {d.name: int(d.state) for d in ckt.pl}
+    if ckt.N > SPARSE_MIN_UNKNOWNS:
+        return _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol)
     try:
         red = reduce_descriptor(ckt, G, ckt.C)
     except HigherIndexError:
@@ -133,6 +136,68 @@ def _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, max_unknowns: 
         modes.append(_mode(lam[k], V[:nn, k], names[:nn], unstable[k], top))
         seen += 1
     return Verdict(not unstable.any(), lam, modes, st, int(lam.size), thr)
+
+
+SPARSE_MIN_UNKNOWNS = 1500   # above this many MNA unknowns the verdict uses sparse shift-invert Arnoldi
+SHIFTS = (0.0, 1e4, 1e6, 1e8)    # 1/s (real shifts: complex ones cost 20-60x more per solve here)
+
+
+def _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, k: int = 6, shifts=SHIFTS) -> Verdict:
+    """Verdict from the eigenvalues of the pencil -G v = s C v nearest to each shift sigma (shift-invert Arnoldi
+    on (G + sigma C)^-1 C, whose eigenvalue theta gives s = sigma - 1/theta; one sparse LU per shift). Partial
+    by construction: a mode far from every shift can be missed, which is why the transient also checks the
+    waveform for divergence. ``dynamic_order`` is the number of distinct eigenvalues found."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    N = ckt.N
+    C = sp.csc_matrix(ckt.C)
+    Gc = sp.csc_matrix(G)
+    lams, vecs = [], []
+    for sigma in shifts:
+        try:
+            lu = spla.splu((Gc + sigma * C).astype(complex if isinstance(sigma, complex) else float).tocsc())
+        except RuntimeError:
+            continue
+        dt = complex if isinstance(sigma, complex) else float
+        op = spla.LinearOperator((N, N), matvec=lambda v, lu=lu: lu.solve(np.asarray(C @ v, dtype=dt)),
+                                 dtype=dt)
+        try:
+            th, V = spla.eigs(op, k=min(k, N - 2), which="LM", tol=1e-8, maxiter=30,
+                              ncv=min(N - 1, max(4 * k, 30)), v0=np.ones(N, dtype=dt))
+        except spla.ArpackNoConvergence as exc:
+            th, V = exc.eigenvalues, exc.eigenvectors
+        except (ValueError, RuntimeError):
+            continue
+        ok = np.abs(th) > 1e-300
+        for t_, v_ in zip(th[ok], V[:, ok].T):
+            lams.append(sigma - 1.0 / t_)
+            vecs.append(v_)
+    if not lams:
+        return Verdict(True, np.zeros(0, complex), [], st, 0, 0.0, "sparse")
+    lam = np.array(lams, complex)
+    # infinite eigenvalues (algebraic part) show up as huge |s|; distinct values only
+    keep, seen = [], []
+    scale = max(np.abs(ckt.G).max() / max(np.abs(C).max(), 1e-300), 1.0)
+    for i in np.argsort(-lam.real):
+        if abs(lam[i]) > 1e10 * scale:
+            continue
+        if any(abs(lam[i] - s_) <= 1e-6 * max(abs(s_), 1.0) for s_ in seen):
+            continue
+        seen.append(lam[i])
+        keep.append(i)
+    lam = lam[keep]
+    thr = max(rel_tol * np.abs(lam).max(initial=0.0), abs_tol)
+    unstable = lam.real > thr
+    names, nn = ckt.names, ckt.n_nets
+    modes, cnt = [], 0
+    for j, i in enumerate(keep):
+        if lam[j].imag < 0 and np.any(np.isclose(lam[:j], np.conj(lam[j]))):
+            continue
+        if cnt >= max_modes and not unstable[j]:
+            break
+        modes.append(_mode(lam[j], vecs[i][:nn], names[:nn], unstable[j], top))
+        cnt += 1
+    return Verdict(not unstable.any(), lam, modes, st, int(lam.size), thr, "sparse")
 
 
 def analyze_sets(ckt: Circuit, state_sets, **kw) -> list:

@@ -36,6 +36,7 @@ import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
 from circuitqp.errors import InputError, SimulationError, SingularCircuitError
+from circuitqp.sim.integrator import StiffEngine
 from circuitqp.sim.mna import Circuit, HigherIndexError
 from circuitqp.sim.result import TransientResult
 
@@ -192,7 +193,47 @@ def operating_point(ckt: Circuit, t: float = 0.0, x_guess=None, hint=None) -> np
         x = _op_greedy(ckt, u, hint)
         if x is not None:
             return x
+    if len(ckt.pl) > BLOCK_PIVOT_MIN:
+        x = _op_block(ckt, u, hint)
+        if x is not None:
+            return x
     return _op_lcp(ckt, u)
+
+
+BLOCK_PIVOT_MIN = 400   # PL devices above which the DC first tries block pivoting (Lemke is dense, O(p^2) memory)
+
+
+def _op_block(ckt, u, states=None, max_iter: int = 60):
+    """Consistent PL states by block principal pivoting: solve, switch every violating device at once, repeat;
+    one sparse LU per iteration. None when it stalls (the violation count does not drop for 5 iterations, or
+    a state set repeats) or hits a singular state set; the caller then uses Lemke."""
+    ckt.set_states(states if states is not None else [0] * len(ckt.pl))
+    seen = set()
+    best, stall = None, 0
+    for _ in range(max_iter):
+        try:
+            x = _factor(ckt, ckt.G).solve(u)
+        except SingularCircuitError:
+            return None
+        g = _event_rows(ckt) @ x
+        tol = _event_tols(ckt, *_scales(ckt, x))
+        bad = np.flatnonzero(g < -tol)
+        if not bad.size:
+            return x
+        if best is None or bad.size < best:
+            best, stall = bad.size, 0
+        else:
+            stall += 1
+            if stall >= 5:
+                return None
+        key = ckt.states()
+        if key in seen:
+            return None
+        seen.add(key)
+        for k in bad:
+            ckt.pl[k].switch()
+        ckt.sync()
+    return None
 
 
 def _op_greedy(ckt, u, states, max_flips=None):
@@ -1156,7 +1197,84 @@ class BDFEngine:
 
 
 # ============================================================================================================
+# initial conditions (IC= on C and L, .ic, uic)
+def initial_conditions(netlist, uic: bool) -> tuple:
+    """({device name: IC} for C (V) and L (A) cards with ``meta["ic"]`` — used only with ``uic``, as in SPICE —,
+    {net: V} from ``.ic``)."""
+    dev = {}
+    if uic:
+        for c in netlist.components:
+            ic = (c.meta or {}).get("ic")
+            if ic is not None and c.kind in ("C", "L"):
+                dev[c.name.upper()] = float(ic)
+    nodes = {str(k).lower(): float(v) for k, v in (netlist.meta.get("ic") or {}).items() if str(k) != "0"}
+    return dev, nodes
+
+
+def uic_state(ckt: Circuit, netlist) -> tuple:
+    """SPICE UIC start: (x0 (N,), q0 (N,) = the charge/flux vector C x(0-)). Nodes start at 0 V or their ``.ic``
+    value; a capacitor with IC= holds that voltage (its charge enters q0 whatever its node voltages), an inductor
+    with IC= that current. x0 also shows the IC on grounded capacitors for the t = 0 sample."""
+    dev, nodes = initial_conditions(netlist, True)
+    x0 = np.zeros(ckt.N)
+    for n, v in nodes.items():
+        if n not in ckt.index:
+            raise InputError(f".ic: node {n!r} is not in the circuit")
+        x0[ckt.index[n]] = v
+    q0 = ckt.C @ x0
+    for name, ic in dev.items():
+        d = ckt.device(name)
+        if type(d).__name__ == "Capacitor":
+            a, b = d.idx
+            va = x0[a] if a >= 0 else 0.0
+            vb = x0[b] if b >= 0 else 0.0
+            dq = d.value * (ic - (va - vb))
+            if a >= 0:
+                q0[a] += dq
+            if b >= 0:
+                q0[b] -= dq
+            if b < 0 and a >= 0 and netlist.components and a < ckt.n_nets and ckt.names[a] not in nodes:
+                x0[a] = ic
+            elif a < 0 and b >= 0 and ckt.names[b] not in nodes:
+                x0[b] = -ic
+        elif hasattr(d, "br") and type(d).__name__ == "Inductor":
+            q0[d.br] += -d.value * (ic - x0[d.br])
+            x0[d.br] = ic
+    return x0, q0
+
+
+def operating_point_ic(ckt: Circuit, netlist, t: float = 0.0) -> np.ndarray:
+    """DC operating point with the ``.ic`` nodes held at their values (SPICE: forced during the bias solution,
+    released for the transient). Sets the PL device states of ``ckt``."""
+    from circuitqp.netlist.ir import Component
+    from circuitqp.realize import copy_netlist
+    _, nodes = initial_conditions(netlist, False)
+    mod = copy_netlist(netlist)
+    have = set(netlist.nodes())
+    for k, (n, v) in enumerate(nodes.items()):
+        if n not in have:
+            raise InputError(f".ic: node {n!r} is not in the circuit")
+        mod.add(Component("V", f"V_ic_{k}", (n, "0"), v))
+    mc = Circuit(mod, tstep=1e-9)
+    x = operating_point(mc, t)
+    if ckt.pl:
+        ckt.set_states(mc.states())
+    return x[:ckt.N]
+
+
+# ============================================================================================================
 # front end
+EXACT_MAX_UNKNOWNS = 800   # method="auto": exact PL engine up to this many MNA unknowns (measured, docs/transient.md)
+
+
+def choose_method(ckt: Circuit) -> str:
+    """``method="auto"``: the exact piecewise-linear engine for small PL circuits (its per-event cost grows with
+    the dense reduction, O(N^3)), the stiff BDF2 integrator for smooth nonlinear devices and large circuits."""
+    if ckt.nl or ckt.N > EXACT_MAX_UNKNOWNS:
+        return "bdf"
+    return "exact"
+
+
 def transient(netlist, step: float | None = None, stop: float | None = None, start: float = 0.0,
               method: str = "auto", diode: str = "auto", uic: bool = False, v_limit: float = V_LIMIT,
               branches: bool = False, stability: bool = True, circuit: Circuit | None = None,
@@ -1185,22 +1303,30 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         start = tr[-1].get("start", 0.0) if not start else start
         uic = uic or bool(tr[-1].get("uic"))
     step, stop, start = check_tran(step, stop, start)
-    if method not in ("auto", "exact", "bdf"):
+    if method not in ("auto", "exact", "bdf", "bdf-legacy"):
         raise InputError(f"method {method!r}: use 'auto', 'exact' or 'bdf'")
     ckt = circuit or Circuit(netlist, diode=diode, tstep=step, tstop=stop)
     auto = method == "auto"
     if auto:
-        method = "bdf" if ckt.nl else "exact"
+        method = choose_method(ckt)
     if method == "exact" and ckt.nl:
         raise InputError("method 'exact' needs ideal (piecewise-linear) devices only; this netlist has smooth "
                          f"nonlinear devices ({', '.join(d.name for d in ckt.nl[:4])}); use method='bdf'")
     t_full = output_grid(step, stop, 0.0)
     if start > 0:
-        t_full = np.union1d(t_full, output_grid(step, stop, start))
+        # integrate from 0, output on start, start + step, ..., stop only (SPICE's TSTART)
+        t_out_grid = output_grid(step, stop, start)
+        t_full = np.concatenate([t_full[t_full < start * (1 - 1e-12)], t_out_grid])
+    q0 = None
+    has_ic = bool(initial_conditions(netlist, uic)[0] or initial_conditions(netlist, uic)[1])
     if uic:
-        x0 = np.zeros(ckt.N)
+        x0, q0 = uic_state(ckt, netlist)
         if ckt.pl:
             ckt.set_states([0] * len(ckt.pl))
+        if has_ic and method == "exact" and auto:
+            method = "bdf"          # the exact engine starts from node voltages; IC= charges go to the integrator
+    elif netlist.meta.get("ic"):
+        x0 = operating_point_ic(ckt, netlist, 0.0)
     else:
         x0 = operating_point(ckt, 0.0)
     rows = np.arange(ckt.n_nets)
@@ -1220,10 +1346,22 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
             fallback = f"index 2 (multipliers {', '.join(exc.nets[:4])}): integrated with BDF2"
             method = "bdf"
             ckt.set_states(s0)                  # the initial diode states
+        except SimulationError as exc:
+            if not auto or isinstance(exc, SingularCircuitError):
+                raise
+            # the exact engine could not resolve a switching sequence (cycling / Zeno): the stiff integrator's
+            # switching rule always terminates
+            fallback = f"exact engine: {str(exc)[:160]}; integrated with BDF2"
+            method = "bdf"
+            ckt.set_states(s0)
     if method == "bdf":
+        eng = StiffEngine(ckt)
+        Y, xend, info = eng.integrate(t_full, x0, rows_out, v_limit, q0=q0)
+    elif method == "bdf-legacy":
         eng = BDFEngine(ckt)
         Y, xend, info = eng.integrate(t_full, x0, rows_out, v_limit)
-    keep = t_full >= start - 1e-15 * stop
+        method = "bdf"
+    keep = t_full >= start * (1 - 1e-12) if start > 0 else np.ones(t_full.size, bool)
     t_res = t_full[keep]
     Y = Y[:, keep]
     names = ckt.node_names()
@@ -1438,11 +1576,23 @@ def _monte_carlo(netlist, variants, step, stop, diode, chunk, readout, eps, full
         counters["full"] += 1
         ckt.set_states(states)
         try:
+            if ckt.N > EXACT_MAX_UNKNOWNS:
+                raise SimulationError("large circuit: stiff integrator")
             Y, xe, info = ExactEngine(ckt).run(t_out, x0, rows)
         except SimulationError as exc:
-            counters["failed"] = counters.get("failed", 0) + 1
-            errors[b] = str(exc)
-            continue
+            if isinstance(exc, SingularCircuitError) and not isinstance(exc, HigherIndexError):
+                counters["failed"] = counters.get("failed", 0) + 1
+                errors[b] = str(exc)
+                continue
+            # cycling / Zeno / index 2 in the exact engine: the stiff integrator (terminating switching rule)
+            ckt.set_states(states)
+            try:
+                Y, xe, info = StiffEngine(ckt).integrate(t_out, x0, rows)
+            except SimulationError as exc2:
+                counters["failed"] = counters.get("failed", 0) + 1
+                errors[b] = str(exc2)
+                continue
+            counters["stiff_fallback"] = counters.get("stiff_fallback", 0) + 1
         yv = M @ Y + off[:, None]
         if info["diverged"]:
             counters["unstable"] += 1

@@ -45,7 +45,7 @@ def test_mav_1000_samples_local_cluster(mav_problem, tmp_path):
 def test_kill_midway_and_resume(mav_problem, tmp_path):
     n = 1500
     out = tmp_path / "killed.jsonl"
-    cmd = [sys.executable, "-m", "circuitqp.analysis.montecarlo", MAV, "--samples", str(n), "--out", str(out),
+    cmd = [sys.executable, "-m", "circuitqp.cli", "montecarlo", MAV, "--samples", str(n), "--out", str(out),
            "--workers", "1", "--chunk", "5", "--seed", "3", "--no-progress"] + \
           sum((["--var", json.dumps(v)] for v in MAV_VARS), [])
     proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,

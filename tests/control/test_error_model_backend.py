@@ -57,13 +57,14 @@ def test_bad_covariance_and_outputs_are_input_errors(tmp_path):
 
 
 def test_mav_cli_flies_with_an_error_model(tmp_path):
-    from circuitqp.control.cli_mav import main
+    from circuitqp.cli import main
     path = _model(tmp_path, np.eye(4) * 0.01, [0.0, 0.0, 0.05, 0.0], p95=2e-4)
     out = tmp_path / "run"
-    rc = main(["--rate", "1000", "--backend", "analog-model", "--error-model", str(path), "--out", str(out),
+    rc = main(["mav", "--rate", "1000", "--backend", "analog-model", "--error-model", str(path), "--out", str(out),
                "--duration", "0.5", "--log-every", "10"])
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["backend"]["error_model"] == str(path) and s["backend"]["latency_s"] == pytest.approx(2e-4)
-    rc = main(["--rate", "100", "--backend", "digital", "--error-model", str(path), "--out", str(tmp_path / "y")])
+    rc = main(["mav", "--rate", "100", "--backend", "digital", "--error-model", str(path), "--out",
+               str(tmp_path / "y")])
     assert rc == 2 and not (tmp_path / "y").exists()

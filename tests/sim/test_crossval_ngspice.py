@@ -17,7 +17,16 @@ TOL = 1e-3  # V
 
 def agree(nl, step, stop, tmax=None, **kw):
     nat = transient(nl, step, stop, **kw)
-    ng = ngspice.run_transient(nl, step, stop, tmax=tmax)
+    # the same circuit in both engines: without the writer's row-source trim for ngspice's diode drop
+    # (synth meta["diode_trim"]), which the native engine does not apply
+    from circuitqp.realize import copy_netlist
+    same = copy_netlist(nl)
+    same.meta["diode_trim"] = {}
+    # .nodeset is an operating-point hint for the final inputs (synth); these runs start from rest, where it
+    # only misleads ngspice (seed 1: "timestep too small" at 1 ns with it, fine without); the native engine
+    # takes no hint
+    same.meta["nodeset"] = {}
+    ng = ngspice.run_transient(same, step, stop, tmax=tmax)
     assert np.allclose(nat.time, ng.time)
     assert set(nat.nodes) <= set(ng.nodes)
     err = {k: float(np.abs(nat.nodes[k] - ng.nodes[k]).max()) for k in nat.nodes}

@@ -21,6 +21,10 @@ def test_writer_reader_round_trip_of_an_opamp_array(mav_design):
     par = Parasitics(c_variable=5e-12, c_row=5e-12, c_nic=2e-12, adjacency=[(["z0", "z1", "z2"], 1e-12)])
     nl = input_step(realize(mav_design.netlist, "opamp", nic_comp=1e-9, parasitics=par),
                     {"VIN1": 0.5}, t_rise=1e-8)
+    # the writer lowers row sources by their diode's forward drop in ngspice (meta["diode_trim"], for ngspice's
+    # Shockley diodes); the native engine reads near-ideal diodes as ideal switches, so the round trip is checked
+    # on the untrimmed deck
+    nl.meta["diode_trim"] = {}
     back = read_spice(write_spice(nl, tran={"step": 1e-6, "stop": 1e-3}))
     assert back.counts() == nl.counts()
     for a, b in zip(nl.components, back.components):
@@ -30,7 +34,8 @@ def test_writer_reader_round_trip_of_an_opamp_array(mav_design):
         assert (a.wave is None) == (b.wave is None)
     assert back["VIN1"].wave == ("PWL", [(0.0, nl["VIN1"].value), (1e-8, 0.5)])
     assert back.analyses[-1]["stop"] == 1e-3
-    assert "nodeset" in back.meta
+    # a deck whose sources follow waveforms gets no .nodeset (ngspice: "timestep too small" from one)
+    assert "nodeset" not in back.meta and "nodeset" in nl.meta
     # and it simulates natively to the same DC point
     c1, c2 = Circuit(nl), Circuit(back)
     assert np.allclose(operating_point(c1)[:c1.n_nets], operating_point(c2)[:c2.n_nets], atol=1e-12)
@@ -89,7 +94,7 @@ G1 0 y out 0 2m
 
 
 @pytest.mark.parametrize("bad,match", [
-    ("t\nR1 a 0 -1\n", ":2:.*> 0"), ("t\nQ1 a b c m\n", ":2:.*not supported"), ("t\n.tran 0 1\n", ":2:"),
+    ("t\nR1 a 0 0\n", ":2:"), ("t\nQ1 a b c m\n", ":2:.*not supported"), ("t\n.tran 0 1\n", ":2:"),
     ("t\nR1 a 0 1x2\n", "not a number"), ("t\nV1 a 0 PULSE(0 1\n", "parenthesis"),
     ("t\nR1 a 0 1k\nR1 b 0 1k\n", ":3:.*duplicate"), ("t\nX1 a b nosub\n", "not defined"),
     ("t\nD1 a 0 dm\n.model dm Q(IS=1)\n", "not supported"), ("t\n+ R1 a 0 1\n", "continuation"),

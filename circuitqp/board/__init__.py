@@ -1,0 +1,1 @@
+"""A fixed, tolerance-drawn board of the MAV safety filter in the loop (see :mod:`circuitqp.board.model`)."""

@@ -1,0 +1,6 @@
+"""``python -m circuitqp.cli ...`` = ``circuitqp ...``."""
+import sys
+
+from circuitqp.cli import main
+
+sys.exit(main())

@@ -1,0 +1,71 @@
+"""``circuitqp mav``: fly the Fig. 5 scenario with a chosen loop rate and QP backend.
+
+    circuitqp mav --rate HZ --backend NAME --out DIR [--duration S] [--seed N] [--sigma-pct P] [--bias-pct P]
+                  [--error-model FILE] [--budget-ms MS] [--log-every N] [--compare]
+
+Writes DIR/trajectory.csv, DIR/obstacles.csv, DIR/summary.json, DIR/path3d.png, DIR/distance.png (the folder is
+replaced as a whole, or not at all). Exit 0 on success (also when the flight collides: that is a result, reported
+in summary.json), 2 on bad input.
+"""
+from __future__ import annotations
+
+import json
+
+from circuitqp.cli import options as O
+from circuitqp.cli.base import Command
+from circuitqp.errors import InputError
+
+
+class Mav(Command):
+    name = "mav"
+    help = "closed-loop MAV flight with the CLF-CBF-QP filter (Fig. 5)"
+    description = __doc__
+
+    def add_arguments(self, p):
+        p.add_argument("--rate", type=O.number(0.0, lo_open=True, unit="Hz"), required=True,
+                       help="position-control loop rate [Hz]")
+        p.add_argument("--backend", required=True,
+                       help="QP backend: digital, analog-model, analog-ideal, analog-circuit")
+        p.add_argument("--out", required=True, help="output folder (replaced atomically)")
+        p.add_argument("--duration", type=O.number(0.0, 1e5, lo_open=True, hi_open=True, unit="s"), default=None,
+                       help="flight duration [s] (default: the scenario's 10 s)")
+        p.add_argument("--seed", type=O.seed, default=0, help="seed of the analog error model")
+        p.add_argument("--sigma-pct", type=O.nonnegative, default=1.0,
+                       help="analog-model Gaussian error, %% of each output's range (default 1)")
+        p.add_argument("--bias-pct", type=O.finite, default=0.0, help="analog-model constant bias, %% of range")
+        p.add_argument("--error-model", default=None,
+                       help="analog-model: draw bias, noise covariance and latency from a fitted error model "
+                            "(error_model.json written by `circuitqp report`) instead of --sigma-pct/--bias-pct")
+        p.add_argument("--budget-ms", type=O.nonnegative, default=None,
+                       help="override the timing model's computation budget [ms] (delay applied in the loop)")
+        p.add_argument("--log-every", type=O.count, default=1, help="write every N-th attitude tick to the CSVs")
+        p.add_argument("--compare", action="store_true",
+                       help="also fly 100 Hz digital and 1000 Hz analog-model and draw them in distance.png")
+
+    def check(self, args):
+        from circuitqp.control.backends import BACKENDS
+        from circuitqp.fileio import check_output_dir
+        if args.backend not in BACKENDS:
+            raise InputError(f"--backend {args.backend!r}: unknown; use one of {', '.join(BACKENDS)}")
+        if args.error_model is not None:
+            if args.backend != "analog-model":
+                raise InputError(f"--error-model applies to --backend analog-model, not {args.backend!r}")
+            O.check_input_file(args.error_model, "--error-model")
+        check_output_dir(args.out, "--out")
+
+    def run(self, args):
+        from circuitqp.control.flight import fly_with_comparison
+        from circuitqp.control.outputs import write_outputs
+        res, compare = fly_with_comparison(args.rate, args.backend, compare=args.compare, duration=args.duration,
+                                           seed=args.seed, sigma_pct=args.sigma_pct, bias_pct=args.bias_pct,
+                                           budget_ms=args.budget_ms, error_model=args.error_model)
+        s = res.summary
+        title = f"{args.rate:g} Hz, {args.backend}: collisions {s['collisions']}, min B {s['min_barrier']:.3g}"
+        write_outputs(res, args.out, s, title=title, every=args.log_every, compare=compare)
+        short = {k: s[k] for k in ("collisions", "collision_phases", "min_barrier", "tracking_rms_m",
+                                   "real_time_factor")}
+        print(json.dumps(short))
+        return 0
+
+
+COMMAND = Mav()

@@ -1,0 +1,139 @@
+"""Shared option groups and validated option types (argparse ``type=`` callables).
+
+Every type rejects NaN/Inf and out-of-range values with a message; argparse prefixes it with the option
+(``argument --timeout: must be > 0 s, got '0'``) and the command exits 2 before any work. Physical quantities
+accept SPICE engineering suffixes (``1u``, ``2.5meg``, ``10k``) through :func:`circuitqp.units.parse_quantity`.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+
+# ------------------------------------------------------------------------------------------------ parsing
+def parse_quantity(text: str, what: str = "value") -> float:
+    """Float from ``text`` with optional SPICE suffix; ValueError-family error naming ``what`` otherwise."""
+    s = str(text).strip()
+    try:
+        return float(s)           # plain numbers (and 'nan'/'inf', rejected by the range checks)
+    except ValueError:
+        pass
+    from circuitqp.units import parse_quantity as _pq     # engineering suffixes (1u, 2.5meg, 10k)
+    return float(_pq(s, what))
+
+
+def _num(text, unit: str, integer: bool = False):
+    if integer:
+        try:
+            return int(str(text).strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"need an integer, got {text!r}") from None
+    try:
+        v = parse_quantity(text)
+    except Exception:   # noqa: BLE001 - any parse failure is the same user mistake
+        raise argparse.ArgumentTypeError(f"need a number{f' ({unit})' if unit else ''}, e.g. 1e-6 or 1u; "
+                                         f"got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"need a finite number, got {text!r}")
+    return v
+
+
+def number(lo: float | None = None, hi: float | None = None, lo_open: bool = False, hi_open: bool = False,
+           unit: str = "", integer: bool = False):
+    """argparse type: finite number (int when ``integer``) in [lo, hi] (open ends when ``lo_open``/``hi_open``)."""
+    def conv(text):
+        v = _num(text, unit, integer)
+        u = f" {unit}" if unit else ""
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise argparse.ArgumentTypeError(f"must be {'>' if lo_open else '>='} {lo:g}{u}, got {text!r}")
+        if hi is not None and (v >= hi if hi_open else v > hi):
+            raise argparse.ArgumentTypeError(f"must be {'<' if hi_open else '<='} {hi:g}{u}, got {text!r}")
+        return v
+    conv.__name__ = "integer" if integer else "number"
+    return conv
+
+
+finite = number()
+positive = number(0.0, lo_open=True)
+nonnegative = number(0.0)
+seconds = number(0.0, lo_open=True, unit="s")
+count = number(1, integer=True)            # >= 1
+nonneg_int = number(0, integer=True)
+seed = number(0, integer=True)
+
+
+class TranAction(argparse.Action):
+    """``--tran STEP STOP`` (s): two finite numbers with 0 < STEP < STOP; stored as (step, stop)."""
+
+    def __init__(self, option_strings, dest, **kw):
+        kw.setdefault("nargs", 2)
+        kw.setdefault("metavar", ("STEP", "STOP"))
+        super().__init__(option_strings, dest, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            step, stop = (_num(v, "s") for v in values)
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentError(self, str(exc)) from None
+        if not step > 0:
+            raise argparse.ArgumentError(self, f"STEP must be > 0 s, got {values[0]!r}")
+        if not stop > step:
+            raise argparse.ArgumentError(self, f"need 0 < STEP < STOP, got STEP {values[0]!r}, STOP {values[1]!r}")
+        setattr(namespace, self.dest, (step, stop))
+
+
+# ------------------------------------------------------------------------------------------------ groups
+def add_synth_options(p: argparse.ArgumentParser) -> None:
+    """The synthesis options shared by synth, solve and kicad."""
+    g = p.add_argument_group("synthesis")
+    g.add_argument("--hessian", choices=["exact", "paper"], default="exact", help="Hessian shaping method")
+    g.add_argument("--kappa", type=positive, default=None, help="fixed Hessian scale (exact method)")
+    g.add_argument("--d", type=positive, default=None,
+                   help="paper method: shaping scale d (default: largest that fits)")
+    g.add_argument("--regularize", type=nonnegative, default=0.0, help="add EPS*I to H (for singular H)")
+    g.add_argument("--r-min", type=number(0.0, lo_open=True, unit="ohm"), default=None,
+                   help="smallest resistor (ohm), default 100")
+    g.add_argument("--r-max", type=number(0.0, lo_open=True, unit="ohm"), default=None,
+                   help="largest resistor (ohm), default 10meg")
+    g.add_argument("--rail", type=number(0.0, lo_open=True, unit="V"), default=None,
+                   help="supply rail (V), symmetric, default 2.5")
+
+
+def check_synth_options(args) -> None:
+    """Cross-option checks of :func:`add_synth_options`."""
+    from circuitqp.errors import InputError
+    if args.r_min is not None and args.r_max is not None and not args.r_min < args.r_max:
+        raise InputError(f"--r-min {args.r_min:g} must be smaller than --r-max {args.r_max:g} (ohm)")
+    if args.kappa is not None and args.hessian != "exact":
+        raise InputError("--kappa applies to --hessian exact")
+    if args.d is not None and args.hessian != "paper":
+        raise InputError("--d applies to --hessian paper")
+
+
+def synth_kwargs(args) -> dict:
+    """Keyword arguments of :func:`circuitqp.synth.synthesize` from the synthesis options."""
+    from circuitqp.synth import ArrayConfig
+    kw = {}
+    if args.r_min is not None:
+        kw["r_min"] = args.r_min
+    if args.r_max is not None:
+        kw["r_max"] = args.r_max
+    if args.rail is not None:
+        kw["v_rail"] = args.rail
+    return dict(hessian=args.hessian, kappa=args.kappa, d=args.d, config=ArrayConfig(**kw),
+                regularize=args.regularize)
+
+
+def add_timeout(p, default: float, what: str = "ngspice wall-clock limit") -> None:
+    p.add_argument("--timeout", type=seconds, default=default, help=f"{what} (s, > 0; default {default:g})")
+
+
+def check_input_file(path: str, option: str = "input") -> None:
+    """The input file exists and is a file (InputError naming it otherwise)."""
+    import os
+
+    from circuitqp.errors import ProblemFileError
+    if not os.path.exists(path):
+        raise ProblemFileError(f"{option} {path!r}: no such file")
+    if not os.path.isfile(path):
+        raise ProblemFileError(f"{option} {path!r}: not a file")

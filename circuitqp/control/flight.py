@@ -1,0 +1,78 @@
+"""One Fig. 5 flight with a chosen loop rate and QP backend, as ``circuitqp mav`` flies it.
+
+    from circuitqp.control.flight import fly, fly_with_comparison
+    res = fly(1000.0, "analog-model", duration=4.0)          # SimResult; res.summary has the figures
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+from circuitqp.errors import InputError
+
+#: The comparison flights of ``--compare``: (rate Hz, backend).
+COMPARE = ((100.0, "digital"), (1000.0, "analog-model"))
+
+
+def fly(rate: float, backend: str, duration: float | None = None, seed: int = 0, sigma_pct: float = 1.0,
+        bias_pct: float = 0.0, budget_ms: float | None = None, error_model: str | None = None):
+    """Fly the Fig. 5 scenario at ``rate`` Hz with QP ``backend`` (digital, analog-model, analog-ideal,
+    analog-circuit) for ``duration`` s (default the scenario's 10 s). analog-model: Gaussian error ``sigma_pct``
+    and bias ``bias_pct`` (% of each output's range) seeded by ``seed``, or drawn from a fitted ``error_model``
+    file. ``budget_ms`` overrides the timing model's computation budget (ms). Returns the SimResult with
+    ``summary["budget_breakdown_s"]``, ``["backend"]``, ``["seed"]``. Raises InputError naming the option."""
+    from circuitqp.control.backends import BACKENDS, make_backend
+    from circuitqp.control.crazyflie import accel_bounds
+    from circuitqp.control.scenario import fig5_scenario, simulate
+    from circuitqp.control.timing import TimingModel, format_budget
+    if not (math.isfinite(rate) and rate > 0):
+        raise InputError(f"--rate {rate!r}: must be > 0 Hz")
+    if backend not in BACKENDS:
+        raise InputError(f"--backend {backend!r}: unknown; use one of {', '.join(BACKENDS)}")
+    if duration is not None and not (duration > 0 and duration < 1e5):
+        raise InputError(f"--duration {duration!r}: must be a positive number of seconds")
+    sc = fig5_scenario(duration=duration or 10.0)
+    bnd = accel_bounds(sc.params)
+    if error_model is not None:
+        if backend != "analog-model":
+            raise InputError(f"--error-model applies to --backend analog-model, not {backend!r}")
+        if not os.path.isfile(error_model):
+            raise InputError(f"--error-model {error_model!r}: no such file")
+        from circuitqp.control.backends import AnalogModelBackend
+        be = AnalogModelBackend.from_error_model(error_model, seed=seed)
+    else:
+        be = make_backend(backend, ranges=bnd.mu_max - bnd.mu_min, sigma_pct=sigma_pct, bias_pct=bias_pct,
+                          seed=seed, n_obstacles=sc.obstacles.shape[0])
+    tm = TimingModel(n_obstacles=sc.obstacles.shape[0],
+                     extra_latency_s=getattr(be, "latency_s", 0.0) if backend != "digital" else 0.0)
+    if budget_ms is not None:
+        if not (budget_ms >= 0 and math.isfinite(budget_ms)):
+            raise InputError(f"--budget-ms {budget_ms!r}: must be >= 0")
+        b = {"override": budget_ms * 1e-3, "total": budget_ms * 1e-3}
+        if b["total"] > 1.0 / rate:
+            raise InputError(f"--rate {rate:g} Hz: period {1e3 / rate:.3f} ms is shorter than the budget "
+                             f"{format_budget(b)}")
+    else:
+        b = tm.check_rate(rate, backend)
+    res = simulate(sc, rate, be, b["total"])
+    res.summary["budget_breakdown_s"] = b
+    res.summary["backend"] = be.describe()
+    res.summary["seed"] = seed
+    return res
+
+
+def fly_with_comparison(rate: float, backend: str, compare: bool = False, **kw):
+    """(result, [(comparison result, label), ...]): the flight of :func:`fly` and, with ``compare``, the
+    :data:`COMPARE` flights (same duration, seed and error level) it is not already one of.
+    ``res.summary["total_wall_time_s"]`` covers all of them."""
+    t0 = time.perf_counter()
+    res = fly(rate, backend, **kw)
+    others = []
+    if compare:
+        kw2 = {k: v for k, v in kw.items() if k not in ("budget_ms", "error_model")}
+        for r2, bk in COMPARE:
+            if (r2, bk) != (float(rate), backend):
+                others.append((fly(r2, bk, **kw2), f"{r2:g} Hz {bk}"))
+    res.summary["total_wall_time_s"] = time.perf_counter() - t0
+    return res, others

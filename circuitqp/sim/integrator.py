@@ -1,0 +1,482 @@
+"""Variable-step stiff integrator for any circuit (linear, piecewise-linear, smooth nonlinear devices).
+
+Method: variable-step BDF2 (Gear-2; backward Euler for the first step after a source breakpoint or a device
+switch) on the full sparse MNA ``C x' + G(s) x + f(x) = U w(t)``, with
+
+* local-truncation-error control on the capacitive/inductive unknowns (Milne estimate against the polynomial
+  predictor, ``reltol``/``vntol``/``abstol``), steps capped at the output step (SPICE's TMAX default),
+* breakpoints at every source corner (PULSE, PWL, PWM aggressors, DAC steps): a step never crosses one and the
+  integrator restarts with backward Euler and a small step after it,
+* step sizes on the power-of-two ladder ``hmax * 2**-k`` (plus the one-off steps that land on a breakpoint), so
+  that the iteration matrix ``G(s) + (a0/h) C`` takes few distinct values and one sparse LU serves many steps,
+* Newton with the devices' analytic Jacobians and SPICE junction limiting (pnjlim) for Shockley diodes,
+* piecewise-linear devices (ideal diodes, op-amp output and slew clamps) whose state ``s`` is held fixed within a
+  step and switched at step boundaries by the rule below.
+
+Linear algebra (``FactorCache``): for a given coefficient a0/h the matrix depends on the device states only
+through a few rows (an ideal diode changes its own branch row). The cache keeps one LU per coefficient for a
+base state set and solves for other state sets by a Woodbury (low-rank) update on the rows that differ; it
+refactors when more than ``max_rank`` rows differ. Smooth nonlinear circuits refactor per Newton iteration.
+
+Switching rule (terminates by construction). A step [t, t + h] is solved with the states fixed. Let g_i be the
+switching functions (valid while g_i >= 0) of the present states and V the devices with g_i(t + h) < -tol_i.
+
+1. V empty: the step is accepted (after the LTE test).
+2. The earliest linearly interpolated crossing lies inside the step, f h > h_ev (f in (0, 1]): the step is
+   rejected and retried with h <- h min(f, 1/2) (at least halved, never below h_ev).
+3. The crossing is at the start (f h <= h_ev): the devices crossing there are switched and the same step is
+   solved again with the new states (backward Euler). At most ``max_flips`` such switches per time point; when
+   they are exhausted or a state set repeats (chattering, a sliding mode of the Filippov kind), the step is
+   accepted with the state set, among those tried at this time point, whose solution has the smallest
+   complementarity violation sum_i max(0, -g_i)/tol_i (``counters["forced"]``).
+
+Every rejection in 2 halves h and h is bounded below by h_ev, so a time point sees at most log2(h/h_ev) cuts,
+at most ``max_flips`` switches, and at most log2(h/h_lte) LTE rejections: bounded work per accepted step. An
+accepted step advances time by at least h_ev except at breakpoints (finitely many), so the run ends after a
+bounded number of steps. No configuration of device states can make the integrator loop or raise a "cycling"
+error; what cannot be resolved within a step is accepted with the least violation and counted.
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from circuitqp.errors import SimulationError, SingularCircuitError
+
+V_LIMIT = 1e4
+
+
+class _SingularState(SingularCircuitError):
+    """Singular iteration matrix met while trying a switched state set (cheap: no null-space names)."""
+
+
+def _lu(ckt, M, what="transient", explain: bool = True):
+    def fail():
+        if not explain:
+            return _SingularState(f"singular {what} matrix")
+        return SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
+                                    + ", ".join(ckt.null_names(M)))
+    try:
+        lu = spla.splu(sp.csc_matrix(M), permc_spec="MMD_AT_PLUS_A")
+    except RuntimeError:
+        raise fail() from None
+    d = np.abs(lu.U.diagonal())
+    if d.size and (not np.all(np.isfinite(d)) or d.min() <= 1e-15 * max(d.max(), 1e-300)):
+        raise fail()
+    return lu
+
+
+class FactorCache:
+    """Solves (G(s) + alpha C) x = b for the circuit's present device states s.
+
+    One sparse LU per alpha (LRU, ``size`` entries) for a base state set; other state sets are solved by a
+    Woodbury update on the rows of G that differ from the base (at most ``max_rank``, else refactor)."""
+
+    def __init__(self, ckt, max_rank: int = 48, size: int | None = None, counters=None):
+        self.ckt = ckt
+        self.max_rank = int(max_rank)
+        self.size = int(size) if size else (64 if ckt.N <= 20000 else 16)
+        self.entries = OrderedDict()
+        self.counters = counters if counters is not None else {}
+        for k in ("factorizations", "solves", "woodbury_solves"):
+            self.counters.setdefault(k, 0)
+
+    def _entry(self, alpha):
+        e = self.entries.get(alpha)
+        if e is not None:
+            self.entries.move_to_end(alpha)
+        return e
+
+    def _factor(self, alpha, explain=True):
+        ckt = self.ckt
+        M = ckt.G + alpha * ckt.C if alpha else ckt.G
+        e = {"lu": _lu(ckt, M, explain=explain), "G0": ckt.G.copy(), "version": ckt.version, "Z": {}, "upd": None}
+        self.counters["factorizations"] += 1
+        self.entries[alpha] = e
+        self.entries.move_to_end(alpha)
+        while len(self.entries) > self.size:
+            self.entries.popitem(last=False)
+        return e
+
+    def _update(self, e):
+        """(rows, V, Z, S_lu) of the low-rank correction for the present G, or None when G equals the base."""
+        ckt = self.ckt
+        if e["upd"] is not None and e["upd"][0] == ckt.version:
+            return e["upd"][1]
+        D = (ckt.G - e["G0"]).tocsr()
+        D.eliminate_zeros()
+        rows = np.flatnonzero(np.diff(D.indptr) > 0)
+        if rows.size == 0:
+            out = None
+        elif rows.size > self.max_rank:
+            out = "refactor"
+        else:
+            V = D[rows]                                       # (k, N): G = G0 + E_rows V
+            Zc = e["Z"]
+            lu = e["lu"]
+            miss = [r for r in rows if r not in Zc]
+            if miss:
+                Em = np.zeros((ckt.N, len(miss)))
+                Em[miss, np.arange(len(miss))] = 1.0
+                Zm = lu.solve(Em)
+                for j, r in enumerate(miss):
+                    Zc[r] = Zm[:, j]
+            Z = np.column_stack([Zc[r] for r in rows])        # (N, k) = M0^-1 E_rows
+            S = np.eye(rows.size) + V @ Z
+            try:
+                import scipy.linalg as sla
+                S_lu = sla.lu_factor(S, check_finite=True)
+                piv = np.abs(np.diag(S_lu[0]))
+                if piv.min() <= 1e-12 * max(piv.max(), 1e-300):
+                    out = "refactor"
+                else:
+                    out = (V, Z, S_lu)
+            except (ValueError, np.linalg.LinAlgError):
+                out = "refactor"
+        e["upd"] = (ckt.version, out)
+        return out
+
+    def solve(self, alpha: float, b: np.ndarray, explain: bool = True) -> np.ndarray:
+        """x (N,) for the present states; ``explain=False`` raises a cheap SingularCircuitError (no names)."""
+        e = self._entry(alpha)
+        if e is None:
+            e = self._factor(alpha, explain)
+        upd = None if e["version"] == self.ckt.version else self._update(e)
+        if isinstance(upd, str):
+            e = self._factor(alpha, explain)
+            upd = None
+        self.counters["solves"] += 1
+        y = e["lu"].solve(b)
+        if upd is None:
+            return y
+        import scipy.linalg as sla
+        V, Z, S_lu = upd
+        self.counters["woodbury_solves"] += 1
+        return y - Z @ sla.lu_solve(S_lu, V @ y)
+
+
+class StiffEngine:
+    """Variable-step BDF2 with breakpoints, LTE control, factor reuse and the terminating switching rule (see the
+    module docstring). ``integrate(t_out, x0, rows_out)`` -> (Y (len(rows_out), len(t_out)), x_end, info)."""
+
+    def __init__(self, ckt, reltol: float = 1e-5, vntol: float = 1e-6, abstol: float = 1e-12, maxit: int = 60,
+                 hmax: float | None = None, max_flips: int = 12, max_rank: int = 48, ev_floor: float = 1e-7):
+        self.ckt = ckt
+        self.reltol, self.vntol, self.abstol, self.maxit = float(reltol), float(vntol), float(abstol), int(maxit)
+        self.hmax_user = hmax
+        self.max_flips = int(max_flips)
+        self.ev_floor = float(ev_floor)
+        self.counters = {"steps": 0, "rejected": 0, "newton": 0, "events": 0, "forced": 0, "cuts": 0,
+                         "lte_rejected": 0}
+        self.factors = FactorCache(ckt, max_rank=max_rank, counters=self.counters)
+        self._dense = []
+
+    # ------------------------------------------------------------------------------------------ one step
+    def _solve(self, alpha, rhs, x_guess, t, explain=True):
+        """Solve (G + alpha C) x + f(x) = rhs; returns x or None when Newton fails."""
+        ckt = self.ckt
+        if not ckt.nl:
+            self.counters["newton"] += 1
+            return self.factors.solve(alpha, rhs, explain)
+        base = ckt.G + alpha * ckt.C
+        x = x_guess.copy()
+        for _ in range(self.maxit):
+            f, J = ckt.nonlinear(x)
+            F = base @ x + f - rhs
+            lu = _lu(ckt, base + J, explain=explain)
+            self.counters["factorizations"] += 1
+            self.counters["newton"] += 1
+            xn = x - lu.solve(F)
+            for d in ckt.nl:
+                d.limit(xn, x)
+            dx = np.abs(xn - x)
+            x = xn
+            if not np.all(np.isfinite(x)):
+                return None
+            vs = max(np.abs(x[ckt.is_node]).max(initial=0.0), 1e-3)
+            is_ = max(np.abs(x[~ckt.is_node]).max(initial=0.0), 1e-9)
+            if (np.all(dx[ckt.is_node] <= 1e-3 * (self.reltol * vs + self.vntol)) and
+                    np.all(dx[~ckt.is_node] <= 1e-3 * self.reltol * is_ + self.abstol)):
+                return x
+        return None
+
+    # ------------------------------------------------------------------------------------------ main loop
+    def integrate(self, t_out, x0, rows_out, v_limit: float = V_LIMIT, q0=None):
+        """q0 (N,): charge/flux vector C x(0-) to start from instead of C x0 (IC= with uic)."""
+        from circuitqp.sim.transient import _event_rows
+        ckt = self.ckt
+        t_out = np.asarray(t_out, float)
+        rows_out = np.asarray(rows_out, int)
+        tstop = float(t_out[-1])
+        T = t_out.size
+        hout = tstop / max(T - 1, 1)
+        hmax = min(hout, self.hmax_user or hout)
+        h_ev = self.ev_floor * hout                     # event-location floor (s)
+        h_lte_min = 1e-9 * hout
+        bps = sorted({float(b) for w in ckt.waves for b in w.breakpoints(0.0, tstop) if 0.0 < b < tstop}
+                     | {tstop})
+        C = ckt.C
+        dyn = np.zeros(ckt.N, bool)
+        Cc = C.tocsc()
+        dyn[np.diff(Cc.indptr) > 0] = True
+        dyn[np.diff(C.tocsr().indptr) > 0] = True
+        has_dyn = bool(dyn.any())
+        is_node = ckt.is_node
+        pl = bool(ckt.pl)
+        Y = np.full((rows_out.size, T), np.nan)
+        Y[:, 0] = x0[rows_out]
+        k_out = 1
+        info = {"diverged": False, "t_end": tstop, "message": ""}
+        vmax = max(np.abs(x0[is_node]).max(initial=0.0), 1e-3)
+        imax = max(np.abs(x0[~is_node]).max(initial=0.0), 1e-9)
+
+        def tols():
+            if not pl:
+                return None
+            cur = self._cur_rows(ckt)
+            return np.where(cur, 1e-7 * imax + 1e-13, 1e-7 * vmax + 1e-9)
+
+        def level(hh):
+            """Largest ladder step hmax*2**-k <= hh."""
+            if hh >= hmax:
+                return hmax
+            k = math.ceil(math.log2(hmax / hh) - 1e-12)
+            return hmax * 2.0 ** -k
+
+        def restart_h(t):
+            nb = next((b for b in bps if b > t * (1 + 1e-13) + 1e-300), tstop)
+            return level(max(min(hmax * 2.0 ** -10, 0.1 * (nb - t)), 4 * h_ev))
+
+        singular_sets = set()
+        t = 0.0
+        x = x0.copy()
+        pts = [(0.0, x0.copy())]               # accepted points since the last discontinuity (<= 3 kept)
+        seg_out = [(0.0, x0[rows_out].copy())]  # output interpolation points of the present smooth segment
+        h = restart_h(0.0)
+        bi = 0
+        ev = _event_rows(ckt) if pl else None
+        tol = tols()
+        while t < tstop * (1 - 1e-13):
+            while bi < len(bps) and bps[bi] <= t * (1 + 1e-13):
+                bi += 1
+            tb = bps[bi] if bi < len(bps) else tstop
+            h = min(h, hmax)
+            hit = False
+            if t + h >= tb - 1e-3 * h:
+                h = tb - t
+                hit = True
+            x_old = x
+            flips = 0
+            ncut = 0
+            last_flip = ((), [], -1)
+            tried = []              # (violation, states, x) at this time point
+            seen = set()
+            switched = False
+            while True:
+                order2 = (not switched) and len(pts) >= 2
+                if order2:
+                    tp = pts[-2][0]
+                    om = h / (t - tp)
+                    a0 = (1 + 2 * om) / (1 + om)
+                    hist = (1 + om) * x_old - (om * om / (1 + om)) * pts[-2][1]
+                    xp = x_old + om * (x_old - pts[-2][1])
+                else:
+                    a0 = 1.0
+                    hist = x_old
+                    xp = x_old
+                alpha = a0 / h
+                Ch = q0 if (q0 is not None and t == 0.0 and not order2) else C @ hist
+                rhs = ckt.u(t + h) + Ch * (1.0 / h)
+                try:
+                    if tried and ckt.states() in singular_sets:
+                        raise _SingularState("known singular state set")
+                    xn = self._solve(alpha, rhs, xp, t + h, explain=not tried)
+                except SingularCircuitError:
+                    if not tried:
+                        raise
+                    if len(singular_sets) < 10000:
+                        singular_sets.add(ckt.states())
+                    if len(last_flip[1]) > 1:
+                        # a simultaneous switch made the circuit singular (e.g. two parallel ideal diodes both
+                        # conducting): switch only the most violated of them instead
+                        ckt.set_states(last_flip[0])
+                        ckt.pl[last_flip[2]].switch()
+                        ckt.sync()
+                        last_flip = (last_flip[0], [last_flip[2]], last_flip[2])
+                        ev = _event_rows(ckt)
+                        tol = tols()
+                        flips += 1
+                        continue
+                    # the switched state set makes the circuit singular (e.g. a conducting ideal diode across a
+                    # voltage source): inadmissible; take the least-violating state set tried at this time point
+                    best = min(tried, key=lambda z: z[0])
+                    ckt.set_states(best[1])
+                    xn, h, hit = best[2], best[3], best[4]
+                    ev = _event_rows(ckt)
+                    tol = tols()
+                    self.counters["forced"] += 1
+                    self.counters["singular_states"] = self.counters.get("singular_states", 0) + 1
+                    break
+                if xn is None:
+                    self.counters["rejected"] += 1
+                    h = h / 4.0
+                    hit = False
+                    if h < h_lte_min:
+                        worst = np.argsort(-np.abs(xp - x_old))[:5]
+                        raise SimulationError(f"transient: Newton does not converge at t = {t:.6g} s (step "
+                                              f"{h:.3g} s); nets: {', '.join(ckt.names[i] for i in worst)}")
+                    continue
+                if pl:
+                    g = ev @ xn
+                    bad = g < -tol
+                    if bad.any():
+                        g0all = ev @ x_old
+                        g0 = np.maximum(g0all, 0.0)
+                        gb, g0b = g[bad], g0[bad]
+                        fr = np.clip(g0b / np.maximum(g0b - gb, 1e-300), 0.0, 1.0)
+                        start = (fr * h <= h_ev) | (g0all[bad] <= tol[bad])
+                        if not start.any():
+                            f = float(fr.min())
+                            ncut += 1
+                            # secant landing on the earliest crossing; after 8 cuts at this time point at
+                            # least halve (bounded number of cuts, see the module docstring)
+                            h = max(h * (f if ncut <= 8 else min(f, 0.5)), h_ev)
+                            hit = False
+                            self.counters["cuts"] += 1
+                            self.counters["rejected"] += 1
+                            continue
+                        viol = float(np.sum(np.maximum(-g, 0.0) / tol))
+                        key = ckt.states()
+                        tried.append((viol, key, xn, h, hit))
+                        seen.add(key)
+                        at0 = np.flatnonzero(bad)[start]
+                        worst = int(at0[np.argmin(g[at0] / tol[at0])])
+                        last_flip = (key, list(at0), worst)
+                        for k in at0:
+                            ckt.pl[k].switch()
+                        newkey = ckt.states()
+                        if flips >= self.max_flips or newkey in seen:
+                            best = min(tried, key=lambda z: z[0])
+                            ckt.set_states(best[1])
+                            xn, h, hit = best[2], best[3], best[4]
+                            ev = _event_rows(ckt)
+                            tol = tols()
+                            self.counters["forced"] += 1
+                        else:
+                            ckt.sync()
+                            ev = _event_rows(ckt)
+                            tol = tols()
+                            flips += 1
+                            switched = True
+                            self.counters["events"] += 1
+                            # the dynamics change abruptly at a switch and the backward-Euler step after it has
+                            # no error estimate: restart small, as after a breakpoint
+                            hr = restart_h(t)
+                            if hr < h:
+                                h, hit = hr, False
+                            continue
+                # LTE test (not after a switch at this time point)
+                err = 0.0
+                if has_dyn and not switched and len(pts) >= 2:
+                    if order2 and len(pts) >= 3:
+                        (t0_, x0_), (t1_, x1_), (t2_, x2_) = pts[-3], pts[-2], pts[-1]
+                        tn = t + h
+                        l0 = (tn - t1_) * (tn - t2_) / ((t0_ - t1_) * (t0_ - t2_))
+                        l1 = (tn - t0_) * (tn - t2_) / ((t1_ - t0_) * (t1_ - t2_))
+                        l2 = (tn - t0_) * (tn - t1_) / ((t2_ - t0_) * (t2_ - t1_))
+                        d = (2.0 / 11.0) * np.abs(xn - (l0 * x0_ + l1 * x1_ + l2 * x2_))
+                        expo = 1.0 / 3.0
+                    elif order2:
+                        d = (1.0 / 3.0) * np.abs(xn - xp)
+                        expo = 0.5
+                    else:
+                        d = None
+                    if d is not None:
+                        sc = np.where(is_node, self.reltol * np.maximum(np.abs(xn), np.abs(x_old)) + self.vntol,
+                                      self.reltol * np.maximum(np.abs(xn), np.abs(x_old)) + self.abstol)
+                        err = float(np.max(d[dyn] / sc[dyn]))
+                        if err > 1.0 and h > 4 * h_lte_min and not tried:
+                            self.counters["lte_rejected"] += 1
+                            self.counters["rejected"] += 1
+                            h = level(max(h * max(0.25, 0.9 * err ** -expo), h_lte_min))
+                            hit = False
+                            continue
+                break
+            # ---- accept
+            tn = t + h if not hit else tb
+            if not np.all(np.isfinite(xn)) or np.abs(xn[rows_out]).max(initial=0.0) > v_limit:
+                info.update(diverged=True, t_end=tn, message=f"diverged at t = {tn:.4g} s (|V| > {v_limit:g} V)")
+                x = xn
+                break
+            self.counters["steps"] += 1
+            vmax = max(vmax, float(np.abs(xn[is_node]).max(initial=0.0)))
+            imax = max(imax, float(np.abs(xn[~is_node]).max(initial=0.0)))
+            if switched or tried:
+                # states changed at t: the algebraic unknowns jump there, start a new smooth segment
+                seg_out = [(t, x_old[rows_out].copy())]
+                pts = [(t, x_old)]
+                tol = tols()
+            pts.append((tn, xn))
+            if len(pts) > 3:
+                del pts[0]
+            seg_out.append((tn, xn[rows_out].copy()))
+            if len(seg_out) > 3:
+                del seg_out[0]
+            while k_out < T and t_out[k_out] <= tn * (1 + 1e-13):
+                Y[:, k_out] = _interp(seg_out, t_out[k_out])
+                k_out += 1
+            t, x = tn, xn
+            if q0 is not None:
+                q0 = None
+                pts = [(t, x)]           # the IC charge is not C x0: no BDF2 history through t = 0
+            if hit:
+                pts = [(t, x)]
+                seg_out = [(t, x[rows_out].copy())]
+                h = restart_h(t)
+            elif switched or tried:
+                h = level(2.0 * h)     # no LTE estimate across a switch: grow, the next steps test it
+            else:
+                fac = 2.0 if err <= 0 else min(2.0, max(0.5, 0.9 * err ** (-1.0 / 3.0)))
+                h = level(h * fac)
+        if info["diverged"]:
+            Y[:, k_out:] = np.nan
+        return Y, x, info
+
+    @staticmethod
+    def _cur_rows(ckt):
+        """Per PL device: does its present switching function measure a current (True) or a voltage?"""
+        tab = ckt.__dict__.get("_cur_tab")
+        if tab is None:
+            tab = {}
+            for k, d in enumerate(ckt.pl):
+                s0 = d.state
+                for s in (0, 1):
+                    d.state = s
+                    tab[(k, s)] = any(not ckt.is_node[i] for i in d.event()[0])
+                d.state = s0
+            ckt._cur_tab = tab
+            ckt._cur_tab01 = (np.array([tab[(k, 0)] for k in range(len(ckt.pl))], bool),
+                              np.array([tab[(k, 1)] for k in range(len(ckt.pl))], bool))
+        st = np.fromiter((d.state for d in ckt.pl), dtype=np.int64, count=len(ckt.pl))
+        t0, t1 = ckt._cur_tab01
+        return np.where(st == 1, t1, t0)
+
+
+def _interp(pts, t):
+    """Quadratic (3 points) or linear (2 points) interpolation of the output rows at t."""
+    if len(pts) >= 3:
+        (t0, y0), (t1, y1), (t2, y2) = pts[-3:]
+        if t0 < t1 < t2:
+            l0 = (t - t1) * (t - t2) / ((t0 - t1) * (t0 - t2))
+            l1 = (t - t0) * (t - t2) / ((t1 - t0) * (t1 - t2))
+            l2 = (t - t0) * (t - t1) / ((t2 - t0) * (t2 - t1))
+            return l0 * y0 + l1 * y1 + l2 * y2
+    (t1, y1), (t2, y2) = pts[-2:]
+    if t2 <= t1:
+        return y2
+    a = (t - t1) / (t2 - t1)
+    return (1 - a) * y1 + a * y2

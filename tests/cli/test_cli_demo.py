@@ -1,0 +1,34 @@
+"""``circuitqp demo``: output target checked up front; the Fig. 6 stage is a package function (no subprocess,
+no tools/ folder needed)."""
+import json
+
+import numpy as np
+import pytest
+
+from circuitqp.cli import main
+
+from helpers_cli import tree
+
+
+def test_demo_out_is_a_file_exit_2_unchanged(tmp_path, capsys):
+    f = tmp_path / "demo"
+    f.write_text("x")
+    before = tree(tmp_path)
+    assert main(["demo", "--out", str(f), "--quick"]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert tree(tmp_path) == before
+
+
+def test_fig6_reproduction_is_a_library_call():
+    from circuitqp.analysis import fig6
+    s, results = fig6.reproduce(fig6.Fig6Config(duration=0.3, seed=2), check=False)
+    assert set(results) == {"prototype", "improved"} == set(s["rms_error_mps2"])
+    for k, r in results.items():
+        assert s["rms_error_mps2"][k] == pytest.approx(r.metrics["rms_error_mps2"])
+        assert s["rms_error_pct_range"][k] == pytest.approx(100 * s["rms_error_mps2"][k] / s["output_range_mps2"])
+        assert np.isfinite(s["rms_error_mps2"][k]) and s["rms_error_mps2"][k] > 0
+    assert s["rms_error_mps2"]["improved"] < s["rms_error_mps2"]["prototype"]
+    assert s["steps"] == round(0.3 * s["rate_hz"])
+    assert json.loads(json.dumps(s))["steps"] == s["steps"]       # JSON-ready as the demo stores it
+    png = fig6.figure_png(results)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
