@@ -35,11 +35,16 @@ def _verify(out_dir: str, report: dict, files: dict) -> None:
             t0 = time.perf_counter()
             design = synthesize(qp, hessian=method)
             t_syn = time.perf_counter() - t0
-            x_ideal = design.solve_ideal()
-            x_ng = design.netlist.readout.apply(run_op_isolated(design.netlist, timeout=30))
+            from circuitqp.sim.dc import solve_dc
+            ans_i = design.answer(solve_dc(design.netlist, check=False, initial_on=design.dc_on).voltages,
+                                  reference_x=ref.x, engine="ideal")
+            ans_n = design.answer(run_op_isolated(design.netlist, timeout=30), reference_x=ref.x, engine="ngspice")
+            x_ideal, x_ng = np.asarray(ans_i.x), np.asarray(ans_n.x)
             scale = max(1.0, float(np.abs(ref.x).max()))
             e_i = float(np.abs(x_ideal - ref.x).max() / scale)
             e_n = float(np.abs(x_ng - ref.x).max() / scale)
+            certs = {k: ("ok" if a.certificate.ok else "FAILED " + a.certificate.failures[0]["condition"])
+                     for k, a in (("ideal", ans_i), ("ngspice", ans_n))}
             if method == "exact":
                 path = os.path.join(out_dir, f"{name}.cir")
                 files[path] = write_spice(design.netlist)
@@ -47,7 +52,59 @@ def _verify(out_dir: str, report: dict, files: dict) -> None:
             print(f"  {design.summary_line()}")
             print(f"    synth {t_syn * 1e3:.1f} ms | ideal-circuit rel. error {e_i:.2e} | ngspice .op rel. error "
                   f"{e_n:.2e} | x_ref = {np.array2string(ref.x, precision=4)}")
-            report[f"{name}/{method}"] = {**design.summary(), "ideal_rel_error": e_i, "ngspice_rel_error": e_n}
+            failed_any = not (ans_i.certificate.ok and ans_n.certificate.ok)
+            note = " (expected: the paper method's Hessian error is O(1/d))" if method == "paper" and failed_any else ""
+            print(f"    KKT certificate: ideal {certs['ideal']}, ngspice {certs['ngspice']}{note}")
+            report[f"{name}/{method}"] = {**design.summary(), "ideal_rel_error": e_i, "ngspice_rel_error": e_n,
+                                          "certificate": certs}
+
+
+def _refine(quick: bool, report: dict) -> None:
+    from circuitqp.control.qp_builder import mav_qp_example
+    from circuitqp.refine import board_variations, refine
+    rounds = 3
+    print(f"  hybrid refinement: MAV CLF-CBF-QP on a drawn 1 % board (seed 0), {rounds} DAC rounds on one circuit")
+    res = refine(mav_qp_example(), rounds=rounds, board=board_variations(1.0), board_seed=0)
+    errs = [r.rel_error for r in res.rounds]
+    print("    rel. error per round " + " -> ".join(f"{e:.2e}" for e in errs) +
+          f"; modelled analog time {res.analog_time_s * 1e3:.3g} ms; final certificate "
+          f"{'ok' if res.rounds[-1].certificate.ok else 'FAILED'}")
+    report["refine/mav_1pct"] = {"rel_error": errs, "analog_time_s": res.analog_time_s,
+                                 "certified": bool(res.rounds[-1].certificate.ok), "stopped": res.stopped}
+
+
+def _board(out_dir: str, quick: bool, report: dict) -> None:
+    from circuitqp.control.fleet import fly_board
+    dur = 0.5 if quick else 2.0
+    print(f"  board in the loop: Fig. 5 at 1 kHz with fixed board 0 (analog-circuit), {dur:g} s")
+    f = fly_board(0, duration=dur)
+    s = f["summary"]
+    rtf = dur / f["wall_s"] if f["wall_s"] > 0 else float("nan")
+    st = f["settling_s"][np.isfinite(f["settling_s"])]
+    print(f"    collisions {s.get('collisions')}, min barrier {f['min_barrier']:.4g}, real-time factor {rtf:.3g}, "
+          f"settling median {np.median(st) if st.size else float('nan'):.3g} s over {st.size} steps")
+    report["board/0"] = {"collisions": s.get("collisions"), "min_barrier": f["min_barrier"],
+                         "real_time_factor": rtf, "counters": f["counters"]}
+
+
+def _fitted_model_flight(out_dir: str, quick: bool, report: dict) -> None:
+    from circuitqp.control.flight import fly
+    model = os.path.join(out_dir, "report_mav", "error_model.json")
+    if not os.path.exists(model):
+        raise CircuitQPError(f"{model}: the report stage wrote no error model")
+    dur = 4.0 if quick else 20.0
+    from circuitqp.errors import InputError
+    rate = 1000.0
+    print(f"  closed loop with the fitted error model: analog-model --error-model {model}, {dur:g} s")
+    try:
+        res = fly(rate, "analog-model", duration=dur, error_model=model)
+    except InputError as exc:        # the fitted latency (settling p95) does not fit a 1 kHz period: say so, slow down
+        print(f"    1000 Hz refused by the timing budget: {str(exc).split(':')[0]} ({str(exc).split('total ')[-1][:9]})")
+        rate = 500.0
+        res = fly(rate, "analog-model", duration=dur, error_model=model)
+    s = json.loads(json.dumps(res.summary, default=_jsonable))
+    report[f"mav/analog-model-fitted/{rate:g}"] = s
+    print(f"    {rate:g} Hz: collisions {s.get('collisions')}, min barrier {s.get('min_barrier'):.4g}")
 
 
 def _mav(out_dir: str, quick: bool, report: dict) -> None:
@@ -85,10 +142,10 @@ def _report(out_dir: str, quick: bool, report: dict) -> None:
 
 
 def _fig6(out_dir: str, quick: bool, report: dict, files: dict) -> None:
-    from circuitqp.analysis import fig6
+    from circuitqp import fig6
     dur = 4.0 if quick else 12.0
     png = os.path.join(out_dir, "fig6.png")
-    print(f"  Section V / Fig. 6: circuitqp.analysis.fig6.reproduce, {dur:g} s -> {png}")
+    print(f"  Section V / Fig. 6: circuitqp.fig6.reproduce, {dur:g} s -> {png}")
     cfg = fig6.Fig6Config(duration=dur, seed=0, rate_hz=1000.0, budget_s=min(0.6e-3, 1.0 / 1000.0))
     f6, results = fig6.reproduce(cfg)
     f6["figure"] = png
@@ -116,8 +173,11 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
     report, files, failed = {}, {}, {}
     print("circuitqp demo — QP -> analog resistor array -> SPICE, verified against casadi (daqp)")
     _verify(out_dir, report, files)
-    for stage, fn in (("mav", lambda: _mav(out_dir, quick, report)),
+    for stage, fn in (("refine", lambda: _refine(quick, report)),
+                      ("mav", lambda: _mav(out_dir, quick, report)),
                       ("report", lambda: _report(out_dir, quick, report)),
+                      ("fitted-model flight", lambda: _fitted_model_flight(out_dir, quick, report)),
+                      ("board", lambda: _board(out_dir, quick, report)),
                       ("fig6", lambda: _fig6(out_dir, quick, report, files))):
         try:
             fn()

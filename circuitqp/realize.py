@@ -16,7 +16,6 @@ previous to a new value at t = 0 (a DAC update), with a short linear ramp.
 """
 from __future__ import annotations
 
-import copy
 import re
 from dataclasses import dataclass, field
 
@@ -32,11 +31,8 @@ _SRC = re.compile(r"^s\d+$")
 
 
 def copy_netlist(nl: Netlist) -> Netlist:
-    """Deep copy of a Netlist (components, models, analyses, options, readout, meta)."""
-    out = Netlist(title=nl.title, components=[copy.deepcopy(c) for c in nl.components],
-                  models=copy.deepcopy(nl.models), analyses=copy.deepcopy(nl.analyses),
-                  options=copy.deepcopy(nl.options), readout=copy.deepcopy(nl.readout), meta=copy.deepcopy(nl.meta))
-    return out
+    """Deep copy of a Netlist; alias of :meth:`circuitqp.netlist.ir.Netlist.copy` (kept for existing callers)."""
+    return nl.copy()
 
 
 def net_class(nl: Netlist, net: str) -> str:
@@ -58,7 +54,7 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
             nic_ratio: float = 0.1, nic_r2: float = 10e3, nic_comp: float = 0.0, nic_margin: float = 0.0,
             diodes: str = "keep", superdiode_gm: float = 1e-4,
             rails: tuple | None = None, slew: bool = True, parasitics: "Parasitics | None" = None,
-            nic_min_headroom: float = 0.05) -> Netlist:
+            nic_min_headroom: float = 0.05, nic_exact: bool = True, nic_margin_tol: float = 1e-4) -> Netlist:
     """A new netlist for ``realization`` "ideal" or "opamp" (see module docstring).
 
     part: OpAmpModel or a name in PARTS; nic_port: "ocs" (port at the inverting input, open-circuit stable) or
@@ -69,15 +65,36 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
     the keys "ground" (NICs referenced to ground: the array's mirror/equality rows) and "source" (NICs referenced
     to a row source: inequality rows); a row index overrides its group, unlisted NICs get 0; or "auto": the
     NICs whose DC headroom (``nic_headroom``) is below ``nic_min_headroom`` are strengthened to reach it
-    (``auto_margins``), the others realized exactly."""
+    (``auto_margins``), the others realized exactly — as far as accuracy allows: those margins change the
+    array's DC solution, so they are scaled down (one factor for all) until the predicted change of the readout
+    (a DC solve of the ideal array with the strengthened conductances) is at most ``nic_margin_tol`` x
+    max(1, |x|_inf) (``meta["realization"]["nic_margin_scale"]``, ``["nic_margin_error"]``).
+
+    nic_exact (op-amp realization): realize each NIC's conductance exactly at DC for the finite open-loop gain A0
+    and output resistance R_O of the macro-model (``nic_dc_conductance``: an ideal-op-amp NIC built with A0 = 1e6,
+    R1/R2 = 0.1 comes out 1.2e-5 too strong, which arrays with small NIC headroom amplify 1000-fold), and keep
+    every NIC op-amp in its linear range at the array's DC operating point: where R1/R2 = ``nic_ratio`` would
+    drive the op-amp's output stage beyond its clamp (rail minus swing, with a 30 mV guard), that NIC gets the
+    largest ratio that fits (``meta["realization"]["nic_ratio_lowered"]``); raises RangeError naming the rows
+    when no ratio >= 1e-3 fits (the port voltage itself is too close to a rail)."""
     if realization not in ("ideal", "opamp"):
         raise InputError(f"realization {realization!r}: use 'ideal' or 'opamp'")
+    volts = False                     # the ideal array's DC voltages, computed once when needed
+    if not (isinstance(nic_margin_tol, (int, float)) and np.isfinite(nic_margin_tol) and nic_margin_tol > 0):
+        raise InputError(f"nic_margin_tol = {nic_margin_tol!r}: must be a positive finite number")
     if isinstance(nic_margin, str):
         if nic_margin != "auto":
             raise InputError(f"nic_margin {nic_margin!r}: use a number, a dict or 'auto'")
         # the headroom condition g > G_ext is that of the port at the inverting input
-        nic_margin = auto_margins(netlist, nic_min_headroom) if realization == "opamp" and nic_port == "ocs" \
-            else 0.0
+        margin_info = {}
+        if realization == "opamp" and nic_port == "ocs":
+            volts = _dc_voltages(netlist)
+            nic_margin, margin_info = accurate_margins(netlist, auto_margins(netlist, nic_min_headroom),
+                                                       nic_margin_tol, volts=volts)
+        else:
+            nic_margin = 0.0
+    else:
+        margin_info = {}
     if isinstance(nic_margin, dict):
         bad = {k: v for k, v in nic_margin.items()
                if not ((isinstance(k, (int, np.integer)) or k in ("ground", "source")) and np.isfinite(v)
@@ -101,6 +118,11 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
                       models=base.models, analyses=base.analyses, options=base.options, readout=base.readout,
                       meta=base.meta)
         mb = MacroBuilder(out, model)
+        if nic_exact and volts is False:
+            volts = _dc_voltages(netlist)
+        elif not nic_exact:
+            volts = None
+        lowered, unfit = {}, []
         for c in base.components:
             if c.role == "negres" and c.kind == "G":
                 a, b, ca, cb = c.nodes
@@ -111,19 +133,36 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
                     mg = nic_margin.get(row, nic_margin.get("ground" if b == GROUND else "source", 0.0))
                 else:
                     mg = nic_margin
-                mb.nic(f"n{row}", a, b, -c.value * (1.0 - mg), port=nic_port, ratio=nic_ratio,
-                       r2=nic_r2, c_comp=nic_comp, row=row)
+                g_target = -c.value * (1.0 - mg)
+                ratio, g_set = nic_ratio, g_target
+                if nic_exact:
+                    if volts is not None:
+                        ratio = _fit_ratio(model, volts.get(a, 0.0), volts.get(b, 0.0), g_target, nic_ratio, nic_r2)
+                        if ratio is None:
+                            unfit.append((row, c.name, volts.get(a, 0.0), volts.get(b, 0.0), g_target, nic_r2))
+                            continue
+                        if ratio < nic_ratio:
+                            lowered[row] = ratio
+                    g_set = _compensate(g_target, ratio, nic_r2, model, nic_port)
+                mb.nic(f"n{row}", a, b, g_set, port=nic_port, ratio=ratio,
+                       r2=nic_r2, c_comp=nic_comp, row=row, g_target=g_target)
             elif c.role == "diode" and c.kind == "D" and diodes == "superdiode":
                 row = c.meta.get("row", len(out.components))
                 mb.superdiode(f"sd{row}", c.nodes[0], c.nodes[1], gm_pass=superdiode_gm, row=row)
             else:
                 out.add(c)
+        if unfit:
+            _raise_unfit(unfit, model)
         out.meta["realization"] = {"type": "opamp", "part": model.part, "source": model.source,
                                    "nic_port": nic_port, "nic_ratio": nic_ratio, "nic_r2": nic_r2,
                                    "nic_comp": nic_comp,
                                    "nic_margin": dict(nic_margin) if isinstance(nic_margin, dict) else nic_margin,
                                    "diodes": diodes, "rails": [model.v_pos, model.v_neg],
-                                   "slew_rate": model.sr, "gbw": model.gbw, "a0": model.a0}
+                                   "slew_rate": model.sr, "gbw": model.gbw, "a0": model.a0,
+                                   "nic_exact": bool(nic_exact), "nic_ratio_lowered": lowered,
+                                   "rail_check": "done" if volts is not None else
+                                   ("off" if not nic_exact else "skipped: no DC operating point"),
+                                   **margin_info}
     else:
         out.meta["realization"] = {"type": "ideal"}
     if parasitics is not None:
@@ -181,6 +220,153 @@ def auto_margins(netlist: Netlist, min_headroom: float = 0.05) -> dict:
             # g' = g (1 - margin) with 1 - G_ext/g' = min_headroom  ->  1 - margin = (1 - h) / (1 - min_headroom)
             out[row] = 1.0 - (1.0 - h) / (1.0 - min_headroom)
     return out
+
+
+def nic_dc_conductance(g_set: float, ratio: float, r2: float, a0: float, rout: float, port: str = "ocs") -> float:
+    """DC conductance g (S, the NIC presents -g) of a NIC built for ``g_set`` (Z = ratio/g_set, R1 = ratio*r2,
+    R2 = r2 ohm) around the macro-model op-amp of DC gain ``a0`` (V/V) and output resistance ``rout`` (ohm),
+    reference at ground: exact for the linear macro-model (clamps off), equals ``g_set`` for a0 -> inf."""
+    z, r1 = ratio / g_set, ratio * r2
+    beta = r2 / (r1 + r2)
+    # KCL at the output with e = A0 (V+ - V-): V(o)/V(a) below; i(a -> o) = (V(a) - V(o))/Z = -g V(a)
+    if port == "ocs":
+        vo = (a0 - rout / z) / (a0 * beta - 1.0 - rout / z - rout / (r1 + r2))
+    else:
+        vo = (a0 + rout / z) / (a0 * beta + 1.0 + rout / z + rout / (r1 + r2))
+    return (vo - 1.0) / z
+
+
+def _compensate(g_target: float, ratio: float, r2: float, model, port: str) -> float:
+    """g_set (S) whose NIC realizes ``g_target`` at DC with the finite-gain macro-model (secant iterations)."""
+    g = g_target
+    for _ in range(8):
+        ge = nic_dc_conductance(g, ratio, r2, model.a0, model.rout, port)
+        if not (np.isfinite(ge) and ge > 0):
+            break
+        g_new = g * g_target / ge
+        if abs(g_new - g) <= 1e-14 * g:
+            return g_new
+        g = g_new
+    ge = nic_dc_conductance(g, ratio, r2, model.a0, model.rout, port)
+    if np.isfinite(ge) and abs(ge - g_target) <= 1e-9 * g_target:
+        return g
+    from circuitqp.errors import RangeError
+    raise RangeError(f"NIC of {g_target:.4g} S: the {model.part} macro-model (A0 = {model.a0:.3g}, R_O = "
+                     f"{model.rout:g} ohm) cannot realize it with R1/R2 = {ratio:.3g} ({port}); the built NIC "
+                     f"gives {ge:.4g} S; use a larger nic_ratio or an op-amp with more gain")
+
+
+RAIL_GUARD = 0.03       # V kept between a NIC op-amp's DC output-stage voltage and its clamp
+MIN_NIC_RATIO = 1e-3    # smallest R1/R2 the rail fit may choose
+MIN_MARGIN_SCALE = 0.01  # auto margins scaled below this fraction are dropped (they would only add error)
+
+
+def _fit_ratio(model, va: float, vb: float, g: float, ratio: float, r2: float):
+    """Largest R1/R2 <= ``ratio`` keeping the NIC op-amp's output stage (before R_O) within its clamp minus
+    RAIL_GUARD at the DC port voltages va, vb (V); None when none >= MIN_NIC_RATIO does.
+
+    Output stage voltage e = V(a) + r (V(a) - V(b)) + R_O (V(a) - V(b)) (g + 1/R2) (the output current is
+    g (V(a) - V(b)) into Z plus (V(a) - V(b))/R2 through the divider, independent of r)."""
+    hi, lo = model.v_pos - model.swing - RAIL_GUARD, model.v_neg + model.swing + RAIL_GUARD
+    v = va - vb
+    c0 = va + model.rout * v * (g + 1.0 / r2)
+    if not lo <= c0 <= hi:
+        return None
+    if v > 0:
+        r = min(ratio, (hi - c0) / v)
+    elif v < 0:
+        r = min(ratio, (lo - c0) / v)
+    else:
+        r = ratio
+    return r if r >= MIN_NIC_RATIO else None
+
+
+def _raise_unfit(unfit, model):
+    from circuitqp.errors import RangeError
+    hi, lo = model.v_pos - model.swing - RAIL_GUARD, model.v_neg + model.swing + RAIL_GUARD
+    worst = []
+    for row, name, va, vb, g, r2 in unfit:
+        e = va + MIN_NIC_RATIO * (va - vb) + model.rout * (va - vb) * (g + 1.0 / r2)
+        over = e - hi if e > 0 else lo - e
+        worst.append((over, row, name, va, vb))
+    worst.sort(reverse=True)
+    desc = "; ".join(f"row {row} ({name}): port {va:.4g} V, reference {vb:.4g} V, output beyond the clamp by "
+                     f"{over:.3g} V" for over, row, name, va, vb in worst[:8])
+    more = f" (and {len(worst) - 8} more)" if len(worst) > 8 else ""
+    raise RangeError(f"op-amp realization: {len(worst)} NIC op-amp(s) ({model.part}, clamp {lo:.3g}..{hi:.3g} V "
+                     f"with {RAIL_GUARD} V guard) would leave their linear range at the array's DC point for every "
+                     f"R1/R2 >= {MIN_NIC_RATIO}: {desc}{more}; widen the rails or rescale the array (smaller d)")
+
+
+def _dc_voltages(netlist: Netlist):
+    """{net: V} of the ideal array's DC operating point, None when it cannot be computed."""
+    from circuitqp.sim.mna import Circuit
+    from circuitqp.sim.transient import operating_point
+    from circuitqp.errors import CircuitQPError
+    try:
+        ckt = Circuit(netlist.copy())
+        x = operating_point(ckt)
+    except (CircuitQPError, ValueError, RuntimeError, np.linalg.LinAlgError):
+        return None
+    out = {ckt.names[i]: float(x[i]) for i in range(ckt.n_nets)}
+    out[GROUND] = 0.0
+    return out
+
+
+def _dc_readout(netlist: Netlist, scale: dict | None = None, volts=None):
+    """Readout (or all net voltages) of the DC point of ``netlist`` with negative resistors of the rows in
+    ``scale`` multiplied by (1 - scale[row]); None when the DC fails. ``volts``: that DC point, if known."""
+    nl = netlist.copy()
+    if scale:
+        for c in nl.components:
+            if c.role == "negres" and c.kind == "G" and c.meta.get("row") in scale:
+                c.value = c.value * (1.0 - scale[c.meta.get("row")])
+    v = volts if (volts and not scale) else _dc_voltages(nl)
+    if v is None:
+        return None
+    if nl.readout is not None:
+        return np.asarray(nl.readout.apply(v), float)
+    return np.array([v[k] for k in sorted(v)])
+
+
+def accurate_margins(netlist: Netlist, margins: dict, tol: float = 1e-4, volts=None):
+    """(margins scaled by one factor s in [0, 1], info): the largest s (geometric bisection, 13 DC solves at most)
+    for which the ideal array's DC readout with the NICs strengthened by s x ``margins`` moves by at most
+    tol x max(1, |x|_inf) from the unmodified one; s = 0 (no margins) when even s = MIN_MARGIN_SCALE exceeds it.
+    info: {"nic_margin_scale": s, "nic_margin_error": that change}. Margins that move the answer more than that
+    are a realization error, not robustness. ``volts``: the unmodified array's DC voltages when already known."""
+    if not (np.isfinite(tol) and tol > 0):
+        raise InputError(f"nic_margin_tol = {tol}: must be a positive finite number")
+    if not margins:
+        return {}, {"nic_margin_scale": 1.0, "nic_margin_error": 0.0}
+    x0 = _dc_readout(netlist, volts=volts)
+    if x0 is None:
+        return {}, {"nic_margin_scale": 0.0, "nic_margin_error": None}
+    budget = tol * max(1.0, float(np.abs(x0).max(initial=0.0)))
+
+    def err(s):
+        x = _dc_readout(netlist, {k: s * m for k, m in margins.items()})
+        return np.inf if x is None else float(np.abs(x - x0).max(initial=0.0))
+
+    e1 = err(1.0)
+    if e1 <= budget:
+        return dict(margins), {"nic_margin_scale": 1.0, "nic_margin_error": e1}
+    e_min = err(MIN_MARGIN_SCALE)
+    if e_min > budget:          # less than 1 % of the margins already costs the budget: realize the NICs exactly
+        return {}, {"nic_margin_scale": 0.0, "nic_margin_error": 0.0}
+    lo, e_lo, hi = MIN_MARGIN_SCALE, e_min, 1.0
+    s = 0.5
+    for _ in range(10):
+        e = err(s)
+        if e <= budget:
+            lo, e_lo = s, e
+        else:
+            hi = s
+        if hi - lo <= 0.1 * hi:
+            break
+        s = float(np.sqrt(lo * hi))
+    out = {k: lo * m for k, m in margins.items()}
+    return out, {"nic_margin_scale": lo, "nic_margin_error": e_lo}
 
 
 @dataclass
@@ -316,3 +502,4 @@ def qp_step(old: Netlist, new: Netlist, t_step: float = 0.0, t_rise: float = 1e-
 REFERENCE = {"part": "OPA2365", "nic_port": "ocs", "nic_ratio": 0.1, "nic_r2": 10e3, "nic_comp": 1e-9,
              "nic_margin": "auto", "nic_min_headroom": 0.05,
              "c_variable": 5e-12, "c_row": 5e-12, "c_nic": 2e-12, "stop": 2e-3}
+

@@ -6,7 +6,7 @@ and proximal rounds for QPs whose Hessian is singular (LPs, semidefinite QPs).
 
 The circuit is synthesized ONCE (:class:`FixedCircuit`): the array realizes H_c = H + rho*I (rho = 0 for a
 positive definite H) and the constraint rows; a "board" draws its part values once (seeded resistor tolerance and
-NIC mismatch, :mod:`circuitqp.analysis.variations`). Round 0 applies the design's row inputs, as a one-shot solve
+NIC mismatch, :mod:`circuitqp.board.variations`). Round 0 applies the design's row inputs, as a one-shot solve
 does. Every later round k forms the residual (correction) problem of the current iterate (x_k, lambda_k)::
 
     min_d  1/2 d' H_c d + (H x_k + f + A' lam_hat)' d     s.t.  A_i d <= b_i - A_i x_k   (inequality rows)
@@ -115,7 +115,7 @@ class FixedCircuit:
 
     def __init__(self, design, board=None, board_seed: int | None = None, engine: str = "ideal",
                  timeout: float = 60.0, dac_bits: int | None = None, adc_bits: int | None = None):
-        from circuitqp.analysis import variations as V
+        from circuitqp.board import variations as V
         if engine not in ENGINES:
             raise RefineError(f"engine {engine!r}: use one of {', '.join(ENGINES)}")
         self.design, self.engine, self.timeout = design, engine, float(timeout)
@@ -156,7 +156,7 @@ class FixedCircuit:
         self._lu = spla.splu(Hc)
         self.Hc = qpc.H
         # the row sources: every constraint row gets one
-        from circuitqp.analysis.variations import copy_for_variation
+        from circuitqp.board.variations import copy_for_variation
         nl = copy_for_variation(design.netlist)
         src = {}
         for c in list(nl.components):
@@ -252,7 +252,7 @@ class FixedCircuit:
         """Set the row sources to ``v`` (V, (m,); quantized by the DAC when ``dac_bits``), solve the board with the
         engine, and return {"volts": {node: V}, "on": diode states or None, "v": the applied sources}. Raises
         SimulationError when the conductances changed (they must not)."""
-        from circuitqp.analysis.variations import quantize
+        from circuitqp.board.variations import quantize
         rail = self.design.config.v_rail
         v = np.asarray(v, float)
         if self.dac_bits:
@@ -429,7 +429,7 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
     engine: "ideal" (exact piecewise-linear DC of the board, circuitqp.sim.dc), "native" (the native engine's DC
     operating point, circuitqp.sim.transient), "ngspice" (``.op`` in the killable worker, ``timeout`` s).
     rho: proximal weight; None = 0 for a positive definite H, :func:`choose_rho` for a singular one; a number
-    forces it. board: variation specs (circuitqp.analysis.variations), or None with ``tolerance`` % > 0 (or a
+    forces it. board: variation specs (circuitqp.board.variations), or None with ``tolerance`` % > 0 (or a
     ``board_seed``) for :func:`board_variations`; the parts are drawn once with ``board_seed`` (default 0).
     reference: "daqp"/"qpoases" for rel_error (casadi; None skips it). dac_bits/adc_bits: quantize row sources
     and readings over +-v_rail. Signed multiplier corrections: the active rows get a dual margin

@@ -145,7 +145,7 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     red, xmap = reduce_qp(qp, hessian)
     arr, split_map = SignSplit().apply(red)
     arr, _ = RowScaling(config.r_min, config.r_max).apply(arr)
-    from circuitqp.sim.dc import solve_dc
+    from circuitqp.sim.dc import solve_dc, solve_dc_array
     shaping = HessianShaping(hessian, kappa=kappa, d=d)
     best = None
     prev_on = None          # diode states of the previous balancing step: warm start of the sparse DC
@@ -163,8 +163,7 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
             else:
                 break   # a balancing step left the resistor range: keep the best design so far
         # ---- voltage scaling: unit-scale operating point, then rails ---------------------------------------
-        unit = shaped.to_netlist(None, config.diode_model, title=f"circuitqp {qp.name}")
-        op = solve_dc(unit, check=False, initial_on=prev_on)
+        op = solve_dc_array(shaped, initial_on=prev_on)    # = solve_dc(shaped.to_netlist(...)), no netlist built
         prev_on = op.diode_on
         vin = shaped.v_in()
         s, vin_final, clamped = _voltage_scale(shaped, op, vin, config)
@@ -188,17 +187,15 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
     P = sp.csr_matrix(zmap.P) if sp.issparse(zmap.P) else np.asarray(zmap.P)   # sparse: n x 2n, nnz ~ 2n
     nodes = [arr.node_name(k) for k in range(2 * arr.n)]
     readout = Readout(nodes, P / s, zmap.o, duals=_dual_readout(qp, arr, s))
-    nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
-                        vin_override=vin_final)
     final_op = None
     if config.off_guard > 0:
         vin_guarded = _guard_off_rows(arr, centre_unit * s, vin_final, best_on, config)
         if vin_guarded is not None:
-            nl_g = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
-                                  vin_override=vin_guarded)
-            op_g = solve_dc(nl_g, check=False, initial_on=best_on)
+            op_g = solve_dc_array(arr, vin_guarded, initial_on=best_on)
             if best_on is not None and op_g.diode_on == best_on:   # same diode states: the same operating point
-                nl, vin_final, final_op = nl_g, vin_guarded, op_g
+                vin_final, final_op = vin_guarded, op_g
+    nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
+                        vin_override=vin_final)
     nl.options = dict(config.spice_options)
     nl.meta["tran_options"] = dict(config.spice_tran_options)
     nl.meta["comments"] = {"problem": qp.name, "variables": qp.n, "hessian": hessian,

@@ -5,13 +5,37 @@
 
 Suffixes (case-insensitive): T 1e12, G 1e9, MEG 1e6, K 1e3, M 1e-3 (milli, as in SPICE), U 1e-6, N 1e-9,
 P 1e-12, F 1e-15, MIL 25.4e-6; letters after the suffix are a unit and ignored (``10uF``, ``1kohm``). The same
-rules as the SPICE reader (:func:`circuitqp.netlist.spice_reader.parse_number`).
+rules as the SPICE reader, which uses :func:`parse_number` from here.
 """
 from __future__ import annotations
 
 import math
+import re
 
-from circuitqp.errors import InputError
+from circuitqp.errors import InputError, NetlistError
+
+_NUM = re.compile(r"^([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)(meg|mil|[tgkmunpf])?([a-z]*)$", re.I)
+_SUFFIX = {"t": 1e12, "g": 1e9, "meg": 1e6, "k": 1e3, "m": 1e-3, "u": 1e-6, "n": 1e-9, "p": 1e-12, "f": 1e-15,
+           "mil": 25.4e-6}
+_EXP = {"t": 12, "g": 9, "meg": 6, "k": 3, "m": -3, "u": -6, "n": -9, "p": -12, "f": -15}
+
+
+def parse_number(tok: str, where: str = "") -> float:
+    """SPICE number with optional scale suffix (``1k``, ``2.2u``, ``1meg``, ``10mil``); finite, else NetlistError."""
+    m = _NUM.match(str(tok).strip())
+    if not m:
+        raise NetlistError(f"{where}: {tok!r} is not a number")
+    mant = m.group(1)
+    suf = (m.group(2) or "").lower()
+    if suf and suf != "mil" and "e" not in mant.lower():
+        val = float(f"{mant}e{_EXP[suf]}")     # exact decimal scaling: 10u -> 1e-05, not 9.999999999999999e-06
+    else:
+        val = float(mant)
+        if suf:
+            val *= _SUFFIX[suf]
+    if not math.isfinite(val):
+        raise NetlistError(f"{where}: {tok!r} is out of the floating-point range")
+    return val
 
 
 class QuantityError(InputError):
@@ -23,8 +47,6 @@ def parse_quantity(text, what: str = "value", allow_inf: bool = False) -> float:
 
     Raises QuantityError (an InputError) naming ``what`` for anything else, and for NaN or an infinite value
     (``allow_inf=True`` lets ``inf``/``-inf`` through)."""
-    from circuitqp.errors import NetlistError
-    from circuitqp.netlist.spice_reader import parse_number
     if isinstance(text, bool):
         raise QuantityError(f"{what}: {text!r} is not a number")
     if isinstance(text, (int, float)):

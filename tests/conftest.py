@@ -1,6 +1,12 @@
 import pytest
+from hypothesis import settings
 
 from circuitqp.data import maros_meszaros_dir
+
+# Every hypothesis test is seeded (derandomized): the same examples on every machine and every run, so a red CI is
+# reproducible; the per-test @settings only change max_examples and the like.
+settings.register_profile("circuitqp", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("circuitqp")
 
 
 @pytest.fixture

@@ -6,7 +6,8 @@ real-time factor (flight seconds per wall second). Measures, never asserts.
 
 ``--backend analog-circuit`` flies one fixed board per run (board seed = run index, ``circuitqp.board``); the
 JSON then also has the board's counters of the last run (closed-form steps, model cache hits/misses, engine
-windows) and the load average, because the machine is shared. With --json the last output line is one JSON
+windows). Every JSON has the CPU time of the last timed run (``cpu_s_last_run``, getrusage user + system) and the
+load average, because the machine is shared, and the last run's collisions and min barrier. With --json the last output line is one JSON
 object.
 """
 from __future__ import annotations
@@ -26,8 +27,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--backend", default="analog-model")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed warm-up runs before the timed ones (default 1)")
     a = ap.parse_args(argv)
-    from circuitqp.control._jit import HAVE_NUMBA
+    from circuitqp.jit import HAVE_NUMBA
     from circuitqp.control.backends import make_backend
     from circuitqp.control.crazyflie import accel_bounds
     from circuitqp.control.scenario import fig5_scenario, simulate
@@ -39,14 +41,23 @@ def main(argv=None) -> int:
     last = {}
 
     def once(seed):
+        import resource
+
+        import numpy as np
         be = make_backend(a.backend, ranges=bnd.mu_max - bnd.mu_min, seed=seed)
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
         t0 = time.perf_counter()
         res = simulate(sc, a.rate, be, budget)
+        wall = time.perf_counter() - t0
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        last["cpu_s"] = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+        last["min_barrier"] = float(np.min(res.barrier))
+        last["collisions"] = res.summary.get("collisions")
         if hasattr(be, "board"):
             last["board_counters"] = dict(be.board.counters)
-        return time.perf_counter() - t0, res.summary
+        return wall, res.summary
 
-    t_warm, _ = once(0)                         # JIT compile / cache load, casadi setup
+    t_warm = once(0)[0] if a.warmup > 0 else None    # JIT compile / cache load, casadi setup
     walls, loops, solves = [], [], []
     for i in range(max(1, a.runs)):
         w, s = once(i)
@@ -55,13 +66,14 @@ def main(argv=None) -> int:
         solves.append(s["qp"]["mean_solve_wall_s"])
     med = statistics.median(walls)
     out = {"benchmark": "mav_flight", "backend": a.backend, "rate_hz": a.rate, "duration_s": a.duration,
-           "runs": len(walls), "wall_s": walls, "median_wall_s": med, "median_loop_wall_s": statistics.median(loops),
+           "runs": len(walls), "wall_s": walls, "cpu_s_last_run": last.get("cpu_s"), "cpu_s": last.pop("cpu_s", None), "median_wall_s": med, "median_loop_wall_s": statistics.median(loops),
            "real_time_factor": a.duration / med, "mean_qp_solve_us": 1e6 * statistics.median(solves),
            "control_steps": int(round(a.duration * a.rate)), "first_run_wall_s": t_warm, "numba": HAVE_NUMBA,
            "python": platform.python_version(), "machine": platform.machine(), **last}
     try:
         import os
         out["load_average"] = list(os.getloadavg())
+        out["load_1min"] = out["load_average"][0]
     except OSError:  # pragma: no cover
         pass
     print(f"{a.duration:g} s flight, {a.rate:g} Hz, {a.backend}: median {med:.3f} s over {len(walls)} runs "

@@ -15,6 +15,12 @@ NIC compensation capacitors, seeded) for the ``dac`` stimulus: natively through 
 the other (``--mc-ngspice K`` of them, or as many as fit in ``--mc-ngspice-budget`` seconds; when fewer than N ran,
 the time for N is the median run time x N and is marked as extrapolated).
 
+``--equal-accuracy``: both engines' error against a fine-step ngspice reference (gear, reltol 1e-6, TMAX = step/20)
+on the ``--cases``; ngspice swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-3/1e-4, TMAX = step or 10 steps;
+abstol 1e-12, vntol 1 uV, every diode N = 1e-4 instead of the deck's .op-accuracy options); the ratio uses the
+fastest ngspice setting at least as accurate as the native run (a lower bound of the native advantage: the
+native error includes the ideal-switch vs N = 1e-4 diode model difference).
+
 ``--json`` makes the last line ``{"native_median_s", "ngspice_median_s", "speedup", ...}`` for the ``dac`` case.
 ``--design no-margin`` runs the cases on the previous reference (no NIC margins).
 
@@ -286,6 +292,79 @@ def robustness(n_var: int = 200, seed: int = 0, settings=None) -> list:
     return out
 
 
+NG_SETTINGS = [  # ngspice transient settings swept by --equal-accuracy: (label, .options, tmax as a multiple of step)
+    ("trap reltol=1e-3 tmax=step", {"method": "trap", "reltol": 1e-3}, 1.0),
+    ("gear reltol=1e-3 tmax=step", {"method": "gear", "reltol": 1e-3}, 1.0),
+    ("trap reltol=1e-4 tmax=step", {"method": "trap", "reltol": 1e-4}, 1.0),
+    ("gear reltol=1e-4 tmax=step", {"method": "gear", "reltol": 1e-4}, 1.0),
+    ("trap reltol=1e-3 tmax=10 step", {"method": "trap", "reltol": 1e-3}, 10.0),
+    ("gear reltol=1e-3 tmax=10 step", {"method": "gear", "reltol": 1e-3}, 10.0),
+    ("gear reltol=1e-4 tmax=10 step", {"method": "gear", "reltol": 1e-4}, 10.0),
+]
+NG_REFERENCE = ("gear reltol=1e-6 tmax=step/20", {"method": "gear", "reltol": 1e-6}, 0.05)
+NG_COMMON = {"abstol": 1e-12, "vntol": 1e-6, "itl4": 100}   # transient tolerances shared by every setting
+
+
+def _ng_variant(nl, options):
+    """Copy of ``nl`` for an ngspice transient with ``options`` (plus NG_COMMON; the netlist's .op-accuracy
+    options, reltol 1e-6 / vntol 1e-9, are replaced). Every diode model keeps N = 1e-4 (IS 1e-12), a
+    transient-appropriate near-ideal diode (the native engine treats it as an ideal switch)."""
+    out = copy_netlist(nl)
+    out.options = {**NG_COMMON, **options}
+    for name, (kind, par) in out.models.items():
+        if kind == "D":
+            out.models[name] = ("D", {**par, "N": max(float(par.get("N", 1.0)), 1e-4)})
+    return out
+
+
+def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: float = 120.0) -> dict:
+    """Native vs ngspice at equal accuracy on the MAV REFERENCE array: both engines' error against a fine-step
+    ngspice reference (NG_REFERENCE), ngspice swept over NG_SETTINGS; the ratio uses the fastest ngspice setting
+    whose error (max over readout variables and time, QP units) is at most the native engine's, or, when none is,
+    the most accurate one (flagged). Times: median of ``runs``."""
+    from circuitqp.sim.ngspice_proc import run_transient_isolated
+    _, base = reference_array()
+    out = {}
+    for case in cases:
+        nl = stimulus(base, case)
+        lab, opts, k = NG_REFERENCE
+        ref = run_transient_isolated(_ng_variant(nl, opts), step, stop, tmax=k * step, timeout=timeout * 5)
+        y_ref = ref.readout(nl.readout)
+        v_ref = ref.nodes
+
+        def errs(res):
+            ey = float(np.abs(res.readout(nl.readout) - y_ref).max())
+            ev = max(float(np.abs(res.nodes[n] - v_ref[n]).max()) for n in nl.nodes() if n in res.nodes and n in v_ref)
+            return ey, ev
+
+        nat, tn, _ = timed(lambda: transient(nl, step, stop), runs)
+        e_nat = errs(nat)
+        rows = []
+        for lab, opts, k in NG_SETTINGS:
+            deck = _ng_variant(nl, opts)
+            try:
+                r, tg, _ = timed(lambda: run_transient_isolated(deck, step, stop, tmax=k * step, timeout=timeout),
+                                 runs)
+                e = errs(r)
+                rows.append({"setting": lab, "median_s": tg, "readout_err": e[0], "node_err_V": e[1]})
+            except Exception as exc:  # noqa: BLE001 - a failed setting is reported, not fatal
+                rows.append({"setting": lab, "median_s": None, "error": f"{type(exc).__name__}: {exc}"[:200]})
+            print(f"  {case} ngspice {lab}: {rows[-1]}", flush=True)
+        ok = [r for r in rows if r.get("median_s") is not None and r["readout_err"] <= e_nat[0]]
+        done = [r for r in rows if r.get("median_s") is not None]
+        pick = min(ok, key=lambda r: r["median_s"]) if ok else (min(done, key=lambda r: r["readout_err"])
+                                                                 if done else None)
+        out[case] = {"reference": NG_REFERENCE[0], "native_median_s": tn, "native_engine": nat.engine,
+                     "native_readout_err": e_nat[0], "native_node_err_V": e_nat[1], "ngspice": rows,
+                     "ngspice_pick": pick, "pick_reaches_native_accuracy": bool(ok),
+                     "ratio": (pick["median_s"] / tn) if pick else None}
+        print(f"{case}: native {tn * 1e3:.1f} ms (readout err {e_nat[0]:.2e}, node err {e_nat[1] * 1e3:.3f} mV); "
+              f"ngspice pick {pick and pick['setting']} {pick and pick['median_s'] * 1e3:.1f} ms (readout err "
+              f"{pick and pick['readout_err']:.2e}){'' if ok else ' [does not reach native accuracy]'}: ratio "
+              f"{out[case]['ratio']:.2f}x", flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=20, help="runs per engine and case (median)")
@@ -301,6 +380,9 @@ def main(argv=None) -> int:
     ap.add_argument("--design", choices=("reference", "no-margin"), default="reference",
                     help="REFERENCE design, or the same without NIC margins (the previous reference)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--equal-accuracy", action="store_true",
+                    help="native vs ngspice at equal accuracy: error of both against a fine-step ngspice reference, "
+                         "ngspice settings swept (NG_SETTINGS), ratio at the native engine's accuracy")
     ap.add_argument("--margins", action="store_true",
                     help="only print the stability-margin tables (op-amp GBW x row-node C; NIC conductance margin)")
     ap.add_argument("--robustness", type=int, default=0, metavar="N",
@@ -309,6 +391,12 @@ def main(argv=None) -> int:
     ap.add_argument("--margin-accuracy", action="store_true",
                     help="only print the realization error of x per NIC margin setting on perturbed MAV QPs")
     args = ap.parse_args(argv)
+    if args.equal_accuracy:
+        rep = equal_accuracy([c for c in args.cases.split(",") if c], args.step, args.stop, args.runs,
+                             args.ng_timeout)
+        if args.json:
+            print(json.dumps(rep, default=float))
+        return 0
     if args.margin_accuracy:
         margin_accuracy()
         return 0

@@ -60,9 +60,9 @@ def main(argv=None) -> int:
     ap.add_argument("--part", default=None, help="op-amp part (circuitqp.devices.opamp.PARTS)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    from circuitqp.board.fleet import board_seeds
+    from circuitqp.control.fleet import board_seeds
     from circuitqp.board.model import Board, BoardConfig
-    from circuitqp.board.timing import table_i_board
+    from circuitqp.control.board_timing import table_i_board
     kw = {}
     if a.nic_comp is not None:
         kw["nic_comp"] = a.nic_comp

@@ -7,7 +7,7 @@ solution, for the "prototype" (CALIBRATED) and "improved" crosstalk presets.
     .venv/bin/python tools/reproduce_fig6.py --validate 3       # + evaluator vs native transient on flight steps
     .venv/bin/python tools/reproduce_fig6.py --calibrate [--target 4.5]     # refit the prototype's c_agg
 
-A thin wrapper of :func:`circuitqp.analysis.fig6.reproduce` / :func:`~circuitqp.analysis.fig6.figure_png`.
+A thin wrapper of :func:`circuitqp.fig6.reproduce` / :func:`~circuitqp.fig6.figure_png`.
 With --json the LAST stdout line is one JSON object:
     {"rms_error_pct_range": {"prototype": ..., "improved": ...}, "rms_error_mps2": {...}, ...}
 """
@@ -21,7 +21,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from circuitqp.analysis import fig6  # noqa: E402
+from circuitqp import fig6  # noqa: E402
 from circuitqp.errors import InputError  # noqa: E402
 
 

@@ -1,10 +1,10 @@
 """Dynamic evaluation of one Monte Carlo sample: op-amp realization, eigen-stability, settling after a DAC step.
 
-For a varied ideal array (:func:`circuitqp.analysis.variations.apply_variations`) :func:`evaluate_dynamic`
+For a varied ideal array (:func:`circuitqp.board.variations.apply_variations`) :func:`evaluate_dynamic`
 
 1. realizes it with op-amp NICs (``circuitqp.realize.realize(.., "opamp", part=...)``, the ``REFERENCE`` NIC
    design and board parasitics by default) and applies the realized-stage sources (op-amp GBW, offset, rails,
-   crosstalk: :func:`circuitqp.analysis.variations.apply_realized`);
+   crosstalk: :func:`circuitqp.board.variations.apply_realized`);
 2. checks small-signal stability at the DC operating point of the new inputs (``circuitqp.sim.stability``,
    eigenvalues of the linearization for that diode set) and at the diode set the transient ends in;
 3. runs the native transient (``circuitqp.sim.transient``) from a DAC update: the row sources step from their
@@ -101,7 +101,7 @@ class DynamicConfig:
 def realize_sample(nl, cfg: DynamicConfig, variations, rng):
     """Op-amp realization of the (varied) ideal netlist ``nl`` with the board parasitics and the realized-stage
     sources applied (a new netlist)."""
-    from circuitqp.analysis.variations import apply_realized
+    from circuitqp.board.variations import apply_realized
     from circuitqp.realize import Parasitics, realize
     par = Parasitics(c_variable=cfg.c_variable, c_row=cfg.c_row, c_nic=cfg.c_nic)
     r = realize(nl, "opamp", part=cfg.part, nic_port=cfg.nic_port, nic_ratio=cfg.nic_ratio, nic_r2=cfg.nic_r2,
@@ -158,7 +158,7 @@ def ripple_nodes(nl, sources, times, harmonics: int = 256) -> dict:
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
-    from circuitqp.devices.waveforms import Pulse
+    from circuitqp.netlist.waveforms import Pulse
     from circuitqp.sim.mna import Circuit
     from circuitqp.sim.transient import operating_point
     times = np.atleast_1d(np.asarray(times, float))
@@ -202,7 +202,7 @@ def evaluate_dynamic(nl, variations, cfg: DynamicConfig, rng, x_ref, out_range=N
     "settling_time_s": s or None (unstable or not settled within ``stop``), "x_dyn" (n,), "err_dyn" (n,) at the ADC
     instant, "t_adc_s", "wave": {"t": (T,), "x": (n, T)} when ``keep_wave``}; on a simulation failure
     {"stable": None, "dyn_error": message}."""
-    from circuitqp.analysis.variations import measure
+    from circuitqp.board.variations import measure
     from circuitqp.realize import input_step
     from circuitqp.sim.metrics import settling_time
     from circuitqp.sim.stability import analyze_netlist

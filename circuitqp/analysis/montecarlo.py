@@ -5,7 +5,7 @@
 
 Each sample i draws from ``SeedSequence(seed, spawn_key=(i,))`` (= ``SeedSequence(seed).spawn(N)[i]``), so it can be
 re-run alone with :func:`evaluate_sample`. A sample's circuit is the nominal netlist with the variations applied
-(:mod:`circuitqp.analysis.variations`); it is evaluated by the exact piecewise-linear DC solver
+(:mod:`circuitqp.board.variations`); it is evaluated by the exact piecewise-linear DC solver
 (:func:`circuitqp.sim.dc.solve_dc`, ideal diodes) and compared with the reference solution: the QP optimum
 (``circuitqp.reference.solve_reference``) when the sweep has a QP, else the nominal circuit. With
 ``input_spread`` > 0 every sample also moves the row inputs (relative, uniform) and its reference is the nominal
@@ -28,26 +28,21 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from circuitqp.analysis import variations as V
+from circuitqp.board import variations as V
 from circuitqp.errors import CircuitQPError, InputError
 from circuitqp.netlist.ir import Netlist
+from circuitqp.parallel import _ADDR, SchedulerError, connect  # noqa: F401  (re-exported)
 
 
 class SweepError(InputError):
     """Bad sweep parameters (sample count, seed, chunk size, output path)."""
-
-
-class SchedulerError(InputError):
-    """The dask scheduler address is malformed or unreachable."""
 
 
 class ResumeMismatchError(InputError):
@@ -215,30 +210,6 @@ def read_results(path: str, repair: bool = False) -> tuple:
 
 
 # ------------------------------------------------------------------------------------------------ scheduler
-_ADDR = re.compile(r"^(tcp|tls|inproc|ucx|ws|wss)://[^\s:/]+(:\d{1,5})?$|^[^\s:/]+:\d{1,5}$")
-
-
-def connect(scheduler=None, n_workers: int | None = None, timeout: float = 5.0):
-    """(client, cluster) for the scheduler choice (see module docstring); (None, None) for "inline"."""
-    if scheduler == "inline":
-        return None, None
-    from distributed import Client, LocalCluster
-    if scheduler is None:
-        n = n_workers or os.cpu_count() or 1
-        if not (isinstance(n, int) and n > 0):
-            raise SchedulerError(f"n_workers {n_workers!r} must be a positive integer")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
-        return Client(cluster), cluster
-    if not isinstance(scheduler, str) or not _ADDR.match(scheduler):
-        raise SchedulerError(f"scheduler address {scheduler!r}: use tcp://HOST:PORT (or 'inline')")
-    try:
-        client = Client(scheduler, timeout=timeout)
-    except (OSError, TimeoutError) as e:
-        raise SchedulerError(f"cannot reach the dask scheduler at {scheduler} within {timeout:g} s: {e}") from None
-    return client, None
-
-
 # ------------------------------------------------------------------------------------------------ sweep
 @dataclass
 class SweepResult:

@@ -240,7 +240,7 @@ def check_config(a: "ReportConfig"):
     (problem data, plan, parsed lists) for :func:`run_report`."""
     from circuitqp.analysis.dynamic import DynamicConfig, realize_sample
     from circuitqp.analysis.montecarlo import _ADDR, SchedulerError, prepare
-    from circuitqp.analysis.variations import validate_all
+    from circuitqp.board.variations import validate_all
     from circuitqp.io import load_problem
     _check_args(a)
     tols = _floats(a.tolerances, "tolerances")

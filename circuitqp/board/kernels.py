@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from circuitqp.control._jit import njit
+from circuitqp.jit import njit
 
 
 @njit

@@ -52,6 +52,10 @@ def _blas_libs() -> list:
     return _BLAS[0]
 
 
+class _GiveUp(Exception):
+    """Internal: the board's closed-form event path cannot decide a step (the general engine takes it)."""
+
+
 class BoardError(InputError):
     """Bad board configuration or a QP the board cannot take (shape, non-diagonal Hessian, delta coefficient)."""
 
@@ -442,8 +446,7 @@ class Board:
     def netlist_for(self, prog: Program | None) -> Netlist:
         """A freshly realized netlist of this board with ``prog``'s settings (tolerances applied), as a reference
         for the restamped circuit."""
-        from circuitqp.realize import copy_netlist
-        nl = copy_netlist(self.nominal)
+        nl = self.nominal.copy()
         for name, f in self.parts.factors.items():
             nl[name].value = nl[name].value * f
         for name, v in self.values_for(prog).items():
@@ -457,7 +460,7 @@ class Board:
     def apply(self, prog: Program) -> None:
         """Restamp the rheostats whose code changed (one restamp of G) and set the DAC sources to step from their
         present value to the new one at t = 0 (1 ns ramp, the DAC's LDAC update)."""
-        from circuitqp.devices.waveforms import PWL
+        from circuitqp.netlist.waveforms import PWL
         ckt = self.ckt
         codes = np.asarray(prog.codes)
         ch = np.arange(codes.size) if self._codes is None else np.flatnonzero(codes != self._codes)
@@ -498,7 +501,9 @@ class Board:
     def _engine(self, key):
         from circuitqp.sim.transient import ExactEngine
         eng = ExactEngine(self.ckt)
-        cache = self._models.get(key)
+        cache = self._models.pop(key, None)        # LRU: a hit moves to the end
+        if cache is not None:
+            self._models[key] = cache
         if cache is None:
             if len(self._models) >= self.cache_size:
                 self._models.pop(next(iter(self._models)))
@@ -565,7 +570,17 @@ class Board:
                 if settled_at is None:
                     self.counters["unsettled"] += 1
                 return self._result(x, settled_at, True, t_sample)
+            fast = self._piecewise(eng, x, w_old, t_sample)
+            if fast is not None:
+                x, settled_at = fast
+                self.x = x
+                self.counters["steps"] += 1
+                self._count("piecewise")
+                if settled_at is None:
+                    self.counters["unsettled"] += 1
+                return self._result(x, settled_at, True, t_sample)
         rows = self._ro_rows
+        ev_start = eng.counters["events"]
         t0 = 0.0
         settled_at = None
         last_bad = 0.0
@@ -578,8 +593,10 @@ class Board:
             t_loc = np.linspace(0.0, t1 - t0, npts)
             if t0 > 0:
                 self._hold_sources()          # the DAC ramp is over: later windows see constant sources
+            ev0 = eng.counters["events"]
             try:
                 Y, x, info = eng.run(t_loc, x, rows)
+                self._count("engine_events", eng.counters["events"] - ev0)
             except SimulationError as exc:
                 return self._sim_failed(exc)
             self.counters["windows"] += 1
@@ -605,6 +622,8 @@ class Board:
                 break
         self._hold_sources()
         self.x = x
+        if eng.counters["events"] == ev_start:
+            self._count("engine_no_event")
         if settled_at is None:
             self.counters["unsettled"] += 1
         self.counters["steps"] += 1
@@ -632,11 +651,13 @@ class Board:
         try:
             m = eng.model(ckt.states())              # the previous step's diode states with the new codes
         except SimulationError:
+            self._count("cf_no_model")
             return None
         q = m.__dict__.get("_board")
         if q is None:
             q = self._prepare_closed_form(m, x)
         if q is False:
+            self._count("cf_not_modal")
             return None
         red = m.red
         w = self.source_values()
@@ -646,7 +667,9 @@ class Board:
         ac = np.abs(c)
         if q["tol"] is not None:
             g_inf = (m.EyV @ xi_inf).real + q["Ew"] @ w
-            if np.any(g_inf - q["absEyV"] @ ac < -q["tol"]):
+            bad = np.flatnonzero(g_inf - q["absEyV"] @ ac < -q["tol"])
+            if bad.size and not self._no_switch(q, m, c, g_inf, bad, t_sample):
+                self._count("cf_bound")
                 return None
         amp = q["absO"] * ac[None, :]                       # (8, r)
         lsb = self.cfg.adc.lsb
@@ -668,6 +691,203 @@ class Board:
         x_t = red.Oy @ y_t + red.Ow @ w
         return x_t, settled
 
+    MAX_EVENTS = 64
+
+    def _piecewise(self, eng, x, w_old, t_sample):
+        """Event-driven closed form (the closed form's assumptions: the DAC update an ideal step at t = 0, sources
+        constant after it): per diode-state set the modal solution; the first crossing of a switching function
+        is found on a grid whose intervals are proven crossing-free by a derivative bound (see ``_no_switch``),
+        subdivided where the bound is too weak, and located by Brent's method; the engine's ``consistent`` then
+        picks the next state set. Returns (state at t_sample, settling time or None), or None (no modal/stable
+        model, more than MAX_EVENTS events, no consistent set): the sources are then put back to their ramps
+        and the state set to the step's start, for the general engine."""
+        from scipy.optimize import brentq
+        from circuitqp.sim.transient import _event_tols, _scales
+        ckt = self.ckt
+        states0 = ckt.states()
+        ramped = set(self._ramped)
+        self._hold_sources()
+        w = self.source_values()
+        tol = _event_tols(ckt, *_scales(ckt, x))
+        segs = []
+        try:
+            m0 = eng.model(states0)
+            y = m0.red.y_from_x(x) + m0.red.Bd @ (w - w_old)
+            xf = m0.red.Oy @ y + m0.red.Ow @ w
+            t = 0.0
+            for _ in range(self.MAX_EVENTS):
+                before = ckt.states()
+                m, xf = eng.consistent(t, xf, t_sample, tol)
+                if segs and ckt.states() == before and self._located is not None:
+                    ckt.pl[self._located].switch()             # a slow crossing: take the switch it calls for
+                    ckt.sync()
+                    m, xf = eng.consistent(t, xf, t_sample, tol)
+                    if ckt.states() == before:
+                        raise _GiveUp("stuck")
+                q = m.__dict__.get("_board")
+                if q is None:
+                    q = self._prepare_closed_form(m, xf)
+                if q is False:
+                    raise _GiveUp("not_modal")
+                xi_inf = -(m.Bm @ w) * q["inv_lam"]
+                c = m.Vinv @ m.red.y_from_x(xf) - xi_inf
+                g_inf = (m.EyV @ xi_inf).real + m.Ew @ w
+                te = self._first_crossing(m, q, c, g_inf, tol, t_sample - t, brentq)
+                segs.append((t, m, q, xi_inf, c))
+                if te is None:
+                    break
+                xi = xi_inf + np.exp(m.lam * te) * c
+                xf = m.red.Oy @ (m.V @ xi).real + m.red.Ow @ w
+                t += te
+            else:
+                raise _GiveUp("events")
+        except (_GiveUp, SimulationError) as exc:
+            self._count("piecewise_gave_up")
+            self._count(f"gave_up_{exc.args[0] if isinstance(exc, _GiveUp) and exc.args else type(exc).__name__}")
+            ckt.set_states(states0)
+            self._ramp_sources(w_old, ramped)
+            return None
+        self._count("piecewise_events", len(segs) - 1)
+        t_last, m, q, xi_inf, c = segs[-1]
+        rows = self._ro_rows
+        out_inf = (q["O"] @ xi_inf).real + m.red.Ow[rows] @ w
+        lsb = self.cfg.adc.lsb
+        last_bad = None
+        for k, (tk, mk, qk, xik, ck) in enumerate(segs[:-1]):
+            tt = np.linspace(0.0, segs[k + 1][0] - tk, 33)
+            yk = (qk["O"] @ (xik[:, None] + np.exp(mk.lam[:, None] * tt[None, :]) * ck[:, None])).real
+            dev = np.abs(yk + (mk.red.Ow[rows] @ w)[:, None] - out_inf[:, None]).max(axis=0)
+            bad = np.flatnonzero(dev > lsb)
+            if bad.size:
+                last_bad = tk + tt[bad[-1]]
+        T = t_sample - t_last
+        amp = q["absO"] * np.abs(c)[None, :]
+        settled = None
+        if amp.sum(axis=1).max() <= lsb:
+            settled = 0.0
+        else:
+            tg = T * q["geo"]
+            bnd = (amp @ np.exp(-q["decay"][:, None] * tg[None, :])).max(axis=0)
+            ok = np.flatnonzero(bnd <= lsb)
+            if ok.size:
+                tt = np.linspace(0.0, tg[ok[0]], 65)
+                dev = np.abs((q["O"] @ (np.exp(m.lam[:, None] * tt[None, :]) * c[:, None])).real).max(axis=0)
+                badi = np.flatnonzero(dev > lsb)
+                settled = float(tt[badi[-1]]) if badi.size else 0.0
+        if settled is not None:
+            settled = t_last + settled if settled > 0 or last_bad is not None and last_bad >= t_last else (
+                last_bad if last_bad is not None else 0.0)
+        xi_t = xi_inf + np.exp(m.lam * T) * c
+        x_t = m.red.Oy @ (m.V @ xi_t).real + m.red.Ow @ w
+        return x_t, settled
+
+    @property
+    def _located(self):
+        return getattr(self, "_loc", None)
+
+    def _first_crossing(self, m, q, c, g_inf, tol, T, brentq, depth_max: int = 6):
+        """Earliest time in (0, T] (s, from the segment start) at which a switching function of the modal
+        solution g(t) = g_inf + Re(EyV (c exp(lam t))) crosses its switching level, or None when a derivative
+        bound proves that none goes below -tol on [0, T]. Raises _GiveUp when the bound cannot decide."""
+        self._loc = None
+        cand = np.flatnonzero(g_inf - q["absEyV"] @ np.abs(c) < -tol)
+        if not cand.size:
+            return None
+        lam = m.lam
+        Ec = m.EyV[cand] * c[None, :]
+        aE2 = np.abs(m.EyV[cand]) * (np.abs(c) * np.abs(lam) ** 2)[None, :]
+        gi, tl = g_inf[cand], tol[cand]
+        decay = q["decay"]
+
+        budget = [64]                    # grid evaluations per segment before giving up (grazing functions)
+
+        def check(ts):
+            # second-order bound on [t_i, t_i + h]: g >= g_i + min(0, g'_i h) - h^2/2 sum_k |E_k c_k lam_k^2|
+            # exp(Re(lam_k) t_i)
+            budget[0] -= 1
+            if budget[0] < 0:
+                raise _GiveUp("budget")
+            el = np.exp(lam[:, None] * ts[None, :])
+            g = gi[:, None] + (Ec @ el).real
+            gd = (Ec @ (lam[:, None] * el[:, :-1])).real
+            d2 = aE2 @ np.exp(-decay[:, None] * ts[None, :-1])
+            h = np.diff(ts)[None, :]
+            return g, g[:, :-1] + np.minimum(gd * h, 0.0) - 0.5 * h * h * d2
+
+        def scan(ts, depth):
+            g, lo = check(ts)
+            viol = (g < -tl[:, None]).any(axis=0)
+            failing = (lo < -tl[:, None]).any(axis=0)
+            jv = int(np.argmax(viol)) if viol.any() else ts.size
+            for i in np.flatnonzero(failing):
+                if i + 1 >= jv:
+                    break
+                if depth >= depth_max:
+                    raise _GiveUp("depth")
+                te = scan(np.linspace(ts[i], ts[i + 1], 17), depth + 1)
+                if te is not None:
+                    return te
+            if jv >= ts.size:
+                return None
+            if jv == 0:
+                return float(ts[0])
+            a, b = float(ts[jv - 1]), float(ts[jv])
+            best = b
+            for r in np.flatnonzero(g[:, jv] < -tl):
+                def ge(tt, r=r):
+                    return gi[r] + float((Ec[r] @ np.exp(lam * tt)).real)
+                ga = ge(a)
+                level = 0.0 if ga > 0 else 0.5 * (ga - tl[r])
+                if ga - level <= 0:
+                    self._loc = int(cand[r])
+                    return a
+                try:
+                    te = brentq(lambda s_: ge(s_) - level, a, best, xtol=1e-15 * max(b, 1e-300),
+                                rtol=4 * np.finfo(float).eps, maxiter=200)
+                except ValueError:
+                    continue
+                if te <= best:
+                    best = te
+                    self._loc = int(cand[r])
+            return best
+
+        return scan(np.concatenate([[0.0], T * np.geomspace(1e-7, 1.0, 96)]), 0)
+
+    def _ramp_sources(self, v0s, ramped) -> None:
+        """Put the DAC channels ``ramped`` back on their 1 ns ramps from ``v0s`` (source values (m,) before the
+        update) to the present DAC values (undoes ``_hold_sources`` for the general engine)."""
+        from circuitqp.netlist.waveforms import PWL
+        ckt = self.ckt
+        for i in ramped:
+            v0, v1 = float(v0s[self._dac_src[i]]), float(self._dac_v[i])
+            d = self._dac_dev[i]
+            w = PWL([(0.0, v0), (1e-9, v1)])
+            d.wave = w
+            d.value = v1
+            ckt.waves[self._dac_src[i]] = w
+        self._ramped = set(ramped)
+
+    def _no_switch(self, q, m, c, g_inf, rows, t_sample) -> bool:
+        """Proof that the switching functions ``rows`` stay above -tol on [0, t_sample] (s) for the modal solution
+        g(t) = g_inf + Re(EyV (c * exp(lam t))): on each interval [t_i, t_i+1] of a grid (0, then geometric),
+        g(t) >= g(t_i) - (t_i+1 - t_i) * sum_k |EyV_k c_k lam_k| exp(Re(lam_k) t_i) (every mode decays).
+        False when the grid cannot prove it (the caller runs the event-driven engine)."""
+        tg = q.get("_tg")
+        if tg is None or tg[-1] != t_sample:
+            tg = np.concatenate([[0.0], t_sample * np.geomspace(1e-7, 1.0, 192)])
+            q["_tg"] = tg
+            q["_El"] = np.exp(m.lam[:, None] * tg[None, :])             # (r, T)
+            q["_absEl"] = np.exp(-q["decay"][:, None] * tg[None, :])
+            q["_h"] = np.diff(tg)
+        E = m.EyV[rows]
+        g = g_inf[rows, None] + ((E * c[None, :]) @ q["_El"]).real
+        dmax = (np.abs(E) * (np.abs(c) * np.abs(m.lam))[None, :]) @ q["_absEl"][:, :-1]
+        lo = g[:, :-1] - q["_h"][None, :] * dmax
+        return bool(np.all(lo >= -q["tol"][rows, None]))
+
+    def _count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
     def _prepare_closed_form(self, m, x):
         """Per-model constants of :meth:`_closed_form` (cached on the model; False when it does not apply)."""
         from circuitqp.sim.transient import _event_tols, _scales
@@ -676,7 +896,8 @@ class Board:
             m._board = False
             return False
         rows = self._ro_rows
-        O = m.OyV[rows]
+        # the 8 ADC rows of Oy @ V only (the full N x r product is built lazily by the engine when it needs it)
+        O = m.OyV[rows] if m.__dict__.get("_OyV") is not None else m.red.Oy[rows] @ m.V
         tol = None
         if self.ckt.pl:
             vs, is_ = _scales(self.ckt, x)

@@ -1,4 +1,4 @@
-"""Datasheet figures of the board's programmable parts (the ones the KiCad board of ``circuitqp.netlist.kicad``
+"""Datasheet figures of the board's programmable parts (the ones the KiCad board of ``circuitqp.board.kicad``
 places), used for values, quantization and the interface timing of one control step.
 
 * Digipot: Microchip MCP4251 (DS22060, "7/8-Bit Single/Dual SPI Digital POT with Volatile Memory"): 8-bit

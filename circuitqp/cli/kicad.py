@@ -72,7 +72,7 @@ class Kicad(Command):
         args.footprints = parse_footprints(args.footprint)
 
     def run(self, args):
-        from circuitqp.netlist.kicad import export
+        from circuitqp.board.kicad import export
         if os.path.splitext(args.problem)[1].lower() in SPICE_SUFFIXES:
             from circuitqp.netlist.spice_reader import read_spice
             nl = read_spice(args.problem)

@@ -2,6 +2,11 @@
 
     circuitqp mav --rate HZ --backend NAME --out DIR [--duration S] [--seed N] [--sigma-pct P] [--bias-pct P]
                   [--error-model FILE] [--budget-ms MS] [--log-every N] [--compare]
+    circuitqp mav --rate HZ --backend analog-circuit --boards N [--seed S] --out DIR [--duration S]
+
+With ``--backend analog-circuit`` the fixed board (circuitqp.board) is in the loop and ``--seed`` draws its parts.
+``--boards N`` flies N boards (seeds from ``--seed``), one flight per dask task, and writes DIR/boards.json (one
+summary per board) instead of the single-flight files.
 
 Writes DIR/trajectory.csv, DIR/obstacles.csv, DIR/summary.json, DIR/path3d.png, DIR/distance.png (the folder is
 replaced as a whole, or not at all). Exit 0 on success (also when the flight collides: that is a result, reported
@@ -39,6 +44,8 @@ class Mav(Command):
         p.add_argument("--budget-ms", type=O.nonnegative, default=None,
                        help="override the timing model's computation budget [ms] (delay applied in the loop)")
         p.add_argument("--log-every", type=O.count, default=1, help="write every N-th attitude tick to the CSVs")
+        p.add_argument("--boards", type=O.count, default=None,
+                       help="analog-circuit: fly N boards (seeds derived from --seed), one flight per dask task")
         p.add_argument("--compare", action="store_true",
                        help="also fly 100 Hz digital and 1000 Hz analog-model and draw them in distance.png")
 
@@ -51,9 +58,15 @@ class Mav(Command):
             if args.backend != "analog-model":
                 raise InputError(f"--error-model applies to --backend analog-model, not {args.backend!r}")
             O.check_input_file(args.error_model, "--error-model")
+        if args.boards is not None and args.backend != "analog-circuit":
+            raise InputError(f"--boards applies to --backend analog-circuit, not {args.backend!r}")
+        if args.boards is not None and args.compare:
+            raise InputError("--boards and --compare cannot be combined")
         check_output_dir(args.out, "--out")
 
     def run(self, args):
+        if args.boards is not None:
+            return self._fleet(args)
         from circuitqp.control.flight import fly_with_comparison
         from circuitqp.control.outputs import write_outputs
         res, compare = fly_with_comparison(args.rate, args.backend, compare=args.compare, duration=args.duration,
@@ -65,6 +78,18 @@ class Mav(Command):
         short = {k: s[k] for k in ("collisions", "collision_phases", "min_barrier", "tracking_rms_m",
                                    "real_time_factor")}
         print(json.dumps(short))
+        return 0
+
+    def _fleet(self, args):
+        from circuitqp.control.fleet import fly_boards
+        from circuitqp.fileio import atomic_replace_dir
+        flights = fly_boards(args.boards, seed=args.seed, duration=args.duration or 10.0, rate_hz=args.rate)
+        rows = [{"board_seed": int(f["board_seed"]), "min_barrier": float(f["min_barrier"]),
+                 "collisions": f["summary"].get("collisions"), "tracking_rms_m": f["summary"].get("tracking_rms_m"),
+                 "wall_s": float(f["wall_s"])} for f in flights]
+        atomic_replace_dir(args.out, {"boards.json": json.dumps({"rate_hz": args.rate, "boards": rows}, indent=1)})
+        print(json.dumps({"boards": len(rows), "collisions": sum(int(r["collisions"] or 0) for r in rows),
+                          "min_barrier": min(r["min_barrier"] for r in rows)}))
         return 0
 
 

@@ -137,3 +137,52 @@ def check_input_file(path: str, option: str = "input") -> None:
         raise ProblemFileError(f"{option} {path!r}: no such file")
     if not os.path.isfile(path):
         raise ProblemFileError(f"{option} {path!r}: not a file")
+
+
+# ------------------------------------------------------------------------------------------------ board deck
+def add_board_options(p: argparse.ArgumentParser) -> None:
+    """``synth --realization opamp`` options: the realistic board's deck (circuitqp.realize_deck)."""
+    g = p.add_argument_group("board deck (--realization opamp)")
+    g.add_argument("--realization", choices=["ideal", "opamp"], default="ideal",
+                   help="ideal array (default) or the op-amp board: NICs, superdiodes, parasitics")
+    g.add_argument("--part", default=None, help="op-amp part of the board (OPA2365 default, TLV9062, ADA4807)")
+    g.add_argument("--diodes", choices=["keep", "superdiode"], default=None,
+                   help="row diodes: near-ideal diodes as `transient` simulates them (keep, default) or superdiodes")
+    g.add_argument("--board-seed", type=seed, default=None,
+                   help="draw the part tolerances once with this seed (resistor_tol, nic_mismatch)")
+    g.add_argument("--board-tol", type=number(0.0, 100.0, hi_open=True, unit="%"), default=None,
+                   help="resistor tolerance for --board-seed (percent, default 1)")
+    g.add_argument("--from-rest", action="store_true",
+                   help="row sources switch on at t = 0 (a DAC update from rest); needs --tran")
+    g.add_argument("--opamp-include", default=None, metavar="FILE",
+                   help="write `.include FILE` and call the vendor op-amp model instead of the built-in subckt "
+                        "(pins inp inn vcc vee out)")
+    g.add_argument("--opamp-subckt", default=None, metavar="NAME",
+                   help="subcircuit name in --opamp-include FILE (default: the part name)")
+
+
+def check_board_options(args) -> None:
+    """Cross-option checks of :func:`add_board_options` (InputError naming the option, before any work)."""
+    from circuitqp.errors import InputError
+    opamp = args.realization == "opamp"
+    given = [opt for opt, v in (("--part", args.part), ("--diodes", args.diodes), ("--board-seed", args.board_seed),
+                                ("--board-tol", args.board_tol), ("--from-rest", args.from_rest or None),
+                                ("--opamp-include", args.opamp_include), ("--opamp-subckt", args.opamp_subckt))
+             if v is not None]
+    if not opamp and given:
+        raise InputError(f"{given[0]} applies to --realization opamp")
+    if not opamp:
+        return
+    from circuitqp.devices.opamp import PARTS
+    from circuitqp.realize_deck import check_include_path, check_subckt_name
+    if args.part is not None and args.part.upper() not in PARTS:
+        raise InputError(f"--part {args.part!r}: known op-amps {', '.join(sorted(PARTS))}")
+    if args.board_tol is not None and args.board_seed is None:
+        raise InputError("--board-tol applies with --board-seed")
+    if args.from_rest and getattr(args, "tran", None) is None:
+        raise InputError("--from-rest needs --tran STEP STOP")
+    if args.opamp_subckt is not None and args.opamp_include is None:
+        raise InputError("--opamp-subckt applies with --opamp-include")
+    if args.opamp_include is not None:
+        check_include_path(args.opamp_include, "--opamp-include")
+        check_subckt_name(args.opamp_subckt or (args.part or "OPA2365").upper(), "--opamp-subckt")

@@ -1,5 +1,11 @@
-"""``circuitqp solve PROBLEM [--engine ideal|ngspice] [--json]``: the circuit's answer, its certificate and the
-reference. Exit 4 when the answer fails its certificate (condition and row on stderr)."""
+"""``circuitqp solve PROBLEM [--engine ideal|native|ngspice] [--json]``: the circuit's answer, its certificate and
+the reference. Exit 4 when the answer fails its certificate (condition and row on stderr).
+
+``--rounds K [--rho R] [--board-seed S --tolerance PCT]``: hybrid iterative refinement (:func:`circuitqp.refine.refine`,
+docs/refinement.md) on one fixed circuit: round 0 as the one-shot solve, then K rounds that change only the row
+sources (DAC values); a singular H is realized as H + rho I and the rounds are proximal steps. ``--json`` lists
+every round (rel_error, certificate, scale, modelled DAC + settling + ADC time); the last round's certificate
+decides exit 4."""
 from __future__ import annotations
 
 import json
@@ -17,16 +23,39 @@ class Solve(Command):
 
     def add_arguments(self, p):
         p.add_argument("problem", help="QP file (.json, .mat, .qps, .mps)")
-        p.add_argument("--engine", choices=["ideal", "ngspice"], default="ideal",
-                       help="ideal: exact piecewise-linear DC; ngspice: .op in the killable ngspice worker")
+        p.add_argument("--engine", choices=["ideal", "native", "ngspice"], default="ideal",
+                       help="ideal: exact piecewise-linear DC; native: the native engine's operating point; "
+                            "ngspice: .op in the killable ngspice worker")
+        g = p.add_argument_group("refinement (docs/refinement.md)")
+        g.add_argument("--rounds", type=O.nonneg_int, default=None,
+                       help="refinement rounds after the one-shot round 0 on the same circuit")
+        g.add_argument("--rho", type=O.nonnegative, default=None,
+                       help="proximal weight (default: 0 for positive definite H, chosen from the resistor range "
+                            "for a singular H)")
+        g.add_argument("--board-seed", type=O.seed, default=None, help="draw the board's part values once")
+        g.add_argument("--tolerance", type=O.number(0.0, 50.0, unit="%"), default=0.0,
+                       help="resistor tolerance of the drawn board (%%)")
         p.add_argument("--json", action="store_true", help="print the result (with its certificate) as JSON")
         O.add_timeout(p, 60.0)
         O.add_synth_options(p)
 
     def check(self, args):
+        from circuitqp.errors import InputError
         O.check_synth_options(args)
+        refining = args.rounds is not None
+        for opt, val, unset in (("--rho", args.rho, None), ("--board-seed", args.board_seed, None),
+                                ("--tolerance", args.tolerance, 0.0)):
+            if val != unset and not refining:
+                raise InputError(f"{opt} applies with --rounds K (hybrid refinement)")
+        if refining and args.regularize:
+            raise InputError("--regularize changes the problem; with --rounds use --rho (proximal rounds solve "
+                             "the original QP)")
+        if args.engine == "native" and not refining:
+            args.rounds = 0        # the native engine's answer is the refinement driver's round 0
 
     def run(self, args):
+        if args.rounds is not None:
+            return self._refine(args)
         from circuitqp.io import load_problem
         from circuitqp.reference import solve_reference
         from circuitqp.synth import synthesize
@@ -55,6 +84,26 @@ class Solve(Command):
                       f"{cert.primal_infeasibility:.3g}, stationarity {cert.stationarity:.3g}, complementarity "
                       f"{cert.complementarity:.3g}")
         enforce(cert)
+        return 0
+
+    def _refine(self, args):
+        from circuitqp.io import load_problem
+        from circuitqp.refine import board_variations, refine
+        kw = O.synth_kwargs(args)
+        board = board_variations(args.tolerance) if (args.tolerance or args.board_seed is not None) else None
+        res = refine(load_problem(args.problem), engine=args.engine, rounds=args.rounds, rho=args.rho, board=board,
+                     board_seed=args.board_seed, timeout=args.timeout, config=kw["config"], hessian=args.hessian)
+        last = res.rounds[-1]
+        if args.json:
+            print(json.dumps(res.as_dict()))
+        else:
+            print(f"refinement on {res.engine}: rho {res.rho:g} ({res.rho_rule}); modelled analog time "
+                  f"{res.analog_time_s * 1e3:.3g} ms{'; stopped: ' + res.stopped if res.stopped else ''}")
+            for r in res.rounds:
+                print(f"  round {r.k}: rel_error {r.rel_error if r.rel_error is None else f'{r.rel_error:.3g}'}, "
+                      f"KKT {r.kkt:.3g}, scale {r.scale:.3g}, {r.time.get('total', float('nan')) * 1e6:.4g} us")
+            print(f"x = {np.array2string(np.asarray(res.x), precision=8)}")
+        enforce(last.certificate)
         return 0
 
 

@@ -64,7 +64,7 @@ class Transient(Command):
             check_output_file(args.plot, "--plot")
 
     def run(self, args):
-        from circuitqp.sim.run import prepare_netlist, simulate, step_circuit
+        from circuitqp.simulate import prepare_netlist, simulate, step_circuit
         kw = dict(part=args.part, nic_port=args.nic_port, nic_comp=args.nic_comp, c_variable=args.c_variable,
                   c_row=args.c_row, c_nic=args.c_nic, step=args.step, stop=args.stop)
         design = None
@@ -88,7 +88,7 @@ class Transient(Command):
                     x, cert = certified_transient(design, res, nl, solve_reference(design.qp).x)
         if args.plot:
             from circuitqp.fileio import atomic_write_many
-            from circuitqp.sim.run import waveform_png
+            from circuitqp.simulate import waveform_png
             atomic_write_many({args.plot: waveform_png(res, nl)})
         if args.json:
             out = res.to_json(args.max_points)

@@ -219,10 +219,10 @@ class AnalogModelBackend(QPBackend):
     def from_error_model(cls, path, outputs=(0, 1, 2), seed: int = 0, exact: str = "fast",
                          latency_s: float | None = None) -> "AnalogModelBackend":
         """Backend drawing its error from a fitted error model (JSON written by ``circuitqp report``,
-        :class:`circuitqp.analysis.errormodel.ErrorModel`): bias (m/s^2) and the full noise covariance of the
+        :class:`circuitqp.errormodel.ErrorModel`): bias (m/s^2) and the full noise covariance of the
         three mu_qp outputs ``outputs`` (indices into the model's outputs), latency = its settling-time p95 (s)
         unless ``latency_s`` is given. ``ranges`` are the model's output ranges."""
-        from circuitqp.analysis.errormodel import ErrorModel
+        from circuitqp.errormodel import ErrorModel
         m = ErrorModel.load(str(path))
         idx = list(outputs)
         if len(idx) != 3 or max(idx) >= m.n or min(idx) < 0:
@@ -320,7 +320,7 @@ class BoardCircuitBackend(QPBackend):
     ``board_seed``) in the loop. Per solve the firmware map turns the QP into rheostat and DAC codes, only the
     changed values are restamped, and the board's transient runs from the previous step's state until the ADC
     nets settle to one ADC LSB or the ADC sample instant ``sample_s`` (s after the update); the ADC reads there.
-    ``latency_s`` = the board's interface time (digipot SPI + DAC I2C + ADC, :func:`circuitqp.board.timing.
+    ``latency_s`` = the board's interface time (digipot SPI + DAC I2C + ADC, :func:`circuitqp.control.board_timing.
     interface_times`) + the simulated settling (``sample_s`` when not settled). The MCU checks the answer: a row
     violated by more than ``check_tol`` (m/s^2, rows scaled to unit mu_qp gradient) makes the status "infeasible"
     (the loop's relaxed fallback), an unstable step "unstable". ``info``: settling_time_s, stable, violation,
@@ -331,7 +331,7 @@ class BoardCircuitBackend(QPBackend):
     def __init__(self, board_seed: int = 0, sample_s: float = 5e-4, config=None, settle_stop: bool = True,
                  window_s: float = 20e-6, check_tol: float = 0.5):
         from circuitqp.board.model import Board, BoardConfig
-        from circuitqp.board.timing import interface_times
+        from circuitqp.control.board_timing import interface_times
         if not (np.isfinite(sample_s) and sample_s > 0):
             raise InputError(f"analog-circuit: sample_s = {sample_s!r} must be > 0 s")
         self.cfg = config or BoardConfig()

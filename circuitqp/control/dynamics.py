@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from circuitqp.control._jit import njit
+from circuitqp.jit import njit
 from circuitqp.control.crazyflie import CrazyflieParams
 
 NX = 17

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from circuitqp.control._jit import njit
+from circuitqp.jit import njit
 
 STATUS_OK = 0
 STATUS_INFEASIBLE = 1

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from circuitqp.control._jit import njit
+from circuitqp.jit import njit
 
 
 @njit

@@ -1,6 +1,6 @@
 """Sweeps of the Fig. 5 flight (issue item 6): collision rate and minimum barrier against loop rate and against the
 analog error level, on dask.distributed. It uses the same scheduler choice as the Monte Carlo runner
-(:func:`circuitqp.analysis.montecarlo.connect`).
+(:func:`circuitqp.parallel.connect`).
 
     from circuitqp.control.sweeps import run_grid, plot_grid
     g = run_grid(rates=[50, 100, 200, 500, 1000, 2000], sigmas=[0, 1, 4, 10], seeds=range(5))
@@ -111,7 +111,7 @@ def run_grid(rates, sigmas, seeds=(0,), duration: float | None = None, delay="hy
     cells = [(r, s, sd) for r in rates for s in sigmas for sd in seeds]
     own = None
     if client is None:
-        from circuitqp.analysis.montecarlo import connect
+        from circuitqp.parallel import connect
         client, own = connect(scheduler, n_workers=n_workers, timeout=timeout)
     try:
         if client is None:       # "inline"

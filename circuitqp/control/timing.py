@@ -184,6 +184,6 @@ def table_i_from_board(settling_s, config=None, quantile: float = 0.95) -> dict:
     """Table I's hybrid row from a board simulation: ``settling_s`` (array of s, None/NaN = not settled) of the
     board (``circuitqp.board``, e.g. the per-step settling times of a flight), ``config`` its BoardConfig;
     time [ms] = arithmetic + circuit parameters + digipot SPI + DAC I2C + the settling ``quantile`` + ADC, the
-    loop rate it supports and the paper's 0.6 ms (see :func:`circuitqp.board.timing.table_i_board`)."""
-    from circuitqp.board.timing import table_i_board
+    loop rate it supports and the paper's 0.6 ms (see :func:`circuitqp.control.board_timing.table_i_board`)."""
+    from circuitqp.control.board_timing import table_i_board
     return table_i_board(settling_s, config, quantile)

@@ -11,7 +11,7 @@ from circuitqp.devices.base import Device, JacobianStamper, SetupContext, Stampe
 from circuitqp.devices.diode import IdealDiode, ShockleyDiode, diode_params
 from circuitqp.devices.linear import (VCCS, VCVS, Capacitor, CurrentSource, Inductor, Resistor,  # noqa: F401
                                       VoltageSource)
-from circuitqp.devices.waveforms import from_wave
+from circuitqp.netlist.waveforms import from_wave
 from circuitqp.errors import NetlistError
 
 NEAR_IDEAL_N = 0.05

@@ -11,6 +11,8 @@ The engine (``circuitqp.sim.mna``) knows nothing about device types. It calls, i
 3. ``sources(ctx)``: independent excitations as ``(row, coefficient, waveform)``; u(t) = sum coefficient*w(t).
 4. Nonlinear devices (``nonlinear = True``): ``load(x, st)`` stamps the Jacobian entries (``st.j(i, j, v)``, fixed
    pattern) and returns ``[(row, current)]`` residual contributions at the iterate x (Newton, stiff integrator).
+   Devices with a branch-current unknown declare ``branch_kind`` and return its index from ``find_branch()``;
+   ``ic_kind`` says how an ``IC=`` value enters a UIC start (the engine never asks which class a device is).
 5. Piecewise-linear devices (``piecewise = True``): a discrete ``state`` selects the stamp values; ``event(state)``
    returns the linear switching function g(x) = sum coef*x[idx] (valid while g >= 0) as ``(idx, coef)``, and
    ``switch()`` moves to the neighbouring state when g crosses zero.
@@ -107,6 +109,13 @@ class Device:
     nonlinear = False
     piecewise = False
     state = 0
+    #: What the device's branch-current unknown is (declared by the device, so engines never test a device's type;
+    #: SPICE's DEVfindBranch): None (no branch), "source" (independent voltage source: its current is reported as
+    #: ``i(<name>)``), "inductor", "controlled" (VCVS output) or "switch" (piecewise-linear diode current).
+    branch_kind: str | None = None
+    #: How an ``IC=`` value of the element enters a SPICE UIC start: None, "voltage" (the voltage across the two
+    #: terminals, V: a capacitor) or "current" (the branch current, A: an inductor).
+    ic_kind: str | None = None
 
     def __init__(self, name: str, nets: tuple, value: float | None = None):
         self.name = name
@@ -135,6 +144,10 @@ class Device:
 
     def switch(self) -> None:
         raise NotImplementedError
+
+    def find_branch(self) -> int | None:
+        """Index of this device's branch-current unknown (after ``setup``), or None when it has none."""
+        return getattr(self, "br", None) if self.branch_kind is not None else None
 
     def set_value(self, value: float) -> None:
         """Change the element value (restamp afterwards)."""

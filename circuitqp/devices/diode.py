@@ -50,6 +50,7 @@ class IdealDiode(Device):
     """Piecewise-linear ideal diode (anode, cathode)."""
 
     piecewise = True
+    branch_kind = "switch"
 
     def __init__(self, name, nets, state: int = 0):
         super().__init__(name, nets)

@@ -7,7 +7,7 @@ flows from n+ through the element to n-. A negative resistor is the self-control
 from __future__ import annotations
 
 from circuitqp.devices.base import Device, SetupContext, Stamper
-from circuitqp.devices.waveforms import Waveform
+from circuitqp.netlist.waveforms import Waveform
 
 
 class Resistor(Device):
@@ -21,6 +21,8 @@ class Resistor(Device):
 class Capacitor(Device):
     """Capacitor of ``value`` farad."""
 
+    ic_kind = "voltage"
+
     def stamp(self, st: Stamper):
         a, b = self.idx
         st.conductance(a, b, self.value, cap=True)
@@ -28,6 +30,9 @@ class Capacitor(Device):
 
 class Inductor(Device):
     """Inductor of ``value`` henry; branch current unknown, row v_a - v_b - L i' = 0."""
+
+    branch_kind = "inductor"
+    ic_kind = "current"
 
     def setup(self, ctx: SetupContext):
         super().setup(ctx)
@@ -42,6 +47,8 @@ class Inductor(Device):
 
 class VoltageSource(Device):
     """Independent voltage source: V(n+) - V(n-) = w(t)."""
+
+    branch_kind = "source"
 
     def __init__(self, name, nets, wave: Waveform):
         super().__init__(name, nets, wave.dc)
@@ -95,6 +102,8 @@ class VCCS(Device):
 
 class VCVS(Device):
     """E element: V(n+) - V(n-) = value*(V(c+) - V(c-)); branch current unknown."""
+
+    branch_kind = "controlled"
 
     def setup(self, ctx):
         super().setup(ctx)

@@ -99,6 +99,6 @@ def load_json(path, name: str | None = None) -> QP:
 def save_json(qp: QP, path) -> None:
     """Write ``qp`` as a JSON problem file (``QP.to_dict()``, dense lists; atomic). ``c0`` and ``name`` are not
     stored (the format has no keys for them)."""
-    from circuitqp.netlist.ir import atomic_write_many
+    from circuitqp.fileio import atomic_write_many
     text = json.dumps(qp.to_dict(), indent=1, allow_nan=False) + "\n"
     atomic_write_many({os.fspath(path): text})

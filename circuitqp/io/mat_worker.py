@@ -48,7 +48,11 @@ def _unpack(t):
     import scipy.sparse as sp
     if t[0] == "sparse":
         _, data, indices, indptr, shape = t
-        return sp.csc_matrix((data, indices, indptr), shape=shape)
+        m = sp.csc_matrix((data, indices, indptr), shape=shape)
+        # full check of indptr monotonicity and index bounds: scipy's C routines (tocsr, sum_duplicates) trust them,
+        # and a corrupt file's out-of-range indices corrupted this process's heap ("double free", tools/fuzz.py)
+        m.check_format(full_check=True)
+        return m
     if t[0] == "dense":
         return np.asarray(t[1])
     return NonNumeric(t[1])

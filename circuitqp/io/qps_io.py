@@ -459,7 +459,7 @@ def write_qps(qp: QP, path) -> None:
     (``repr`` floats). Columns are ``C1..Cn``, rows ``L1..Lp`` (A_ineq, type L) and ``E1..Eq`` (A_eq); +inf in
     b_ineq is written 1e+30. Raises ProblemFileError for a finite |value| >= 1e20 in b or bounds (it would read
     back as infinite)."""
-    from circuitqp.netlist.ir import atomic_write_many
+    from circuitqp.fileio import atomic_write_many
     for nm, v in (("b_ineq", qp.b_ineq), ("b_eq", qp.b_eq), ("lb", qp.lb), ("ub", qp.ub)):
         bad = np.flatnonzero(np.isfinite(v) & (np.abs(v) >= MPS_INF))
         if bad.size:

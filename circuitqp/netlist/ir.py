@@ -14,6 +14,7 @@ Conventions
 """
 from __future__ import annotations
 
+import copy
 import json
 import os
 import re
@@ -225,6 +226,13 @@ class Netlist:
         comps, self.components = self.components, []
         for c in comps:
             self.add(c)
+
+    def copy(self) -> "Netlist":
+        """Deep copy (components, models, analyses, options, readout, meta); the copy shares nothing with ``self``."""
+        return Netlist(title=self.title, components=[copy.deepcopy(c) for c in self.components],
+                       models=copy.deepcopy(self.models), analyses=copy.deepcopy(self.analyses),
+                       options=copy.deepcopy(self.options), readout=copy.deepcopy(self.readout),
+                       meta=copy.deepcopy(self.meta))
 
     # ------------------------------------------------------------------ building
     def add(self, comp: Component) -> Component:

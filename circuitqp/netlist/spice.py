@@ -6,6 +6,8 @@
   it on the diode nodes only; see synth._nodeset for why never on an equality row's centre), omitted in transient
   decks whose sources follow waveforms. ``nl.meta["diode_trim"]`` ({V card: dV}) is added to those sources' DC
   values: each conducting row's diode drop at the design current (docs/netlists.md, "Accuracy").
+* Initial conditions: ``Component.meta["ic"]`` on C (V) and L (A) is written as ``IC=`` (SPICE uses it with
+  ``.tran ... uic``), ``nl.meta["ic"]`` (node -> V) as ``.ic V(node)=v`` cards, eight per card.
 * Near-ideal diodes are ``D`` elements on a ``.model NAME D(IS=.. N=..)`` with a small emission coefficient N,
   so the forward drop ~ N*Vt*ln(I/IS) is tens of microvolts to a fraction of a millivolt (see docs/netlists.md).
 """
@@ -53,6 +55,8 @@ def _wave(w: tuple) -> str:
 def component_card(c: Component) -> str:
     """One SPICE line for component ``c``."""
     nodes = " ".join(c.nodes)
+    if c.kind in ("C", "L") and (c.meta or {}).get("ic") is not None:   # initial V (C) / A (L), used with uic
+        return f"{c.name} {nodes} {fmt(c.value)} IC={fmt(c.meta['ic'])}"
     if c.kind in ("R", "C", "L", "G", "E"):
         return f"{c.name} {nodes} {fmt(c.value)}"
     if c.kind in ("V", "I"):
@@ -101,6 +105,11 @@ def write_spice(nl: Netlist, tran: dict | None = None, op: bool = True) -> str:
         items = [f"V({n})={fmt(v)}" for n, v in nodeset.items() if n != "0"]
         for k in range(0, len(items), 8):
             lines.append(".nodeset " + " ".join(items[k:k + 8]))
+    ic = nl.meta.get("ic")
+    if ic:   # node voltages held during the bias solution (or the start state with uic), released at t = 0
+        items = [f"V({n})={fmt(v)}" for n, v in ic.items() if str(n) != "0"]
+        for k in range(0, len(items), 8):
+            lines.append(".ic " + " ".join(items[k:k + 8]))
     analyses = list(nl.analyses)
     if tran is not None:
         analyses.append({"type": "tran", **tran})

@@ -35,11 +35,8 @@ from circuitqp.errors import NetlistError
 from circuitqp.names import safe_name, safe_text
 from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout, readout_path
 from circuitqp.netlist.spice_expr import Evaluator
+from circuitqp.units import _NUM, parse_number  # noqa: F401  (parse_number: the one SPICE number rule)
 
-_NUM = re.compile(r"^([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)(meg|mil|[tgkmunpf])?([a-z]*)$", re.I)
-_SUFFIX = {"t": 1e12, "g": 1e9, "meg": 1e6, "k": 1e3, "m": 1e-3, "u": 1e-6, "n": 1e-9, "p": 1e-12, "f": 1e-15,
-           "mil": 25.4e-6}
-_EXP = {"t": 12, "g": 9, "meg": 6, "k": 3, "m": -3, "u": -6, "n": -9, "p": -12, "f": -15}
 _SAFE = re.compile(r"^[A-Za-z0-9_]+$")
 _IGNORED = {".print", ".plot", ".probe", ".save", ".meas", ".measure", ".width", ".title"}
 _EXPR = re.compile(r"\{([^{}]*)\}|'([^']*)'")
@@ -47,24 +44,6 @@ MAX_INCLUDE_DEPTH = 10
 MAX_INCLUDE_BYTES = 50_000_000
 MAX_LINES = 5_000_000
 NOMINAL_TEMP = 27.0
-
-
-def parse_number(tok: str, where: str = "") -> float:
-    """SPICE number with optional scale suffix (``1k``, ``2.2u``, ``1meg``, ``10mil``); finite, else NetlistError."""
-    m = _NUM.match(str(tok).strip())
-    if not m:
-        raise NetlistError(f"{where}: {tok!r} is not a number")
-    mant = m.group(1)
-    suf = (m.group(2) or "").lower()
-    if suf and suf != "mil" and "e" not in mant.lower():
-        val = float(f"{mant}e{_EXP[suf]}")     # exact decimal scaling: 10u -> 1e-05, not 9.999999999999999e-06
-    else:
-        val = float(mant)
-        if suf:
-            val *= _SUFFIX[suf]
-    if not math.isfinite(val):
-        raise NetlistError(f"{where}: {tok!r} is out of the floating-point range")
-    return val
 
 
 # ============================================================================================ lines and files
@@ -297,7 +276,7 @@ _WAVES = ("PULSE", "PWL", "SIN", "EXP", "SFFM", "AM")
 
 def _source(toks: list, where: str, ev: Evaluator):
     """DC value and wave tuple of a V/I card's value tokens."""
-    from circuitqp.devices.waveforms import from_wave
+    from circuitqp.netlist.waveforms import from_wave
     dc, wave = None, None
     i = 0
     while i < len(toks):

@@ -127,7 +127,6 @@ class Circuit:
         self.G = self._Gs.matrix(self._gvals)
         self.C = self._Cs.matrix(self._cvals)
         self._dense_cache = None
-        self.version = getattr(self, "version", 0) + 1
         self.version = 0
 
     def dense(self):
@@ -201,7 +200,7 @@ class Circuit:
 
     def _w_fast(self, t: float) -> np.ndarray:
         """Waveform values with DC sources and PWL sources past their last corner taken from tables."""
-        from circuitqp.devices.waveforms import PWL, Waveform
+        from circuitqp.netlist.waveforms import PWL, Waveform
         prep = self.__dict__.get("_w_prep")
         if prep is None or prep[0] is not self.waves or prep[1] != len(self.waves) or \
                 prep[5] != [id(w) for w in self.waves]:
@@ -540,8 +539,8 @@ def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
         if want_currents is None:
             want = ckt.__dict__.get("_want")
             if want is None:
-                want = {d.br for d in ckt.pl if hasattr(d, "br")}
-                want |= {d.br for d in ckt.devices if type(d).__name__ == "VoltageSource"}
+                want = {d.find_branch() for d in ckt.pl if d.find_branch() is not None}
+                want |= {d.find_branch() for d in ckt.devices if d.branch_kind == "source"}
                 ckt._want = want
         else:
             want = set(want_currents)
@@ -760,8 +759,8 @@ def reduce_descriptor(ckt: Circuit, G: sp.csr_matrix, C: sp.csr_matrix, want_cur
     Odd = np.zeros((N, m))
     if c:
         if want_currents is None:
-            want = {d.br for d in ckt.pl if hasattr(d, "br")}
-            want |= {d.br for d in ckt.devices if type(d).__name__ == "VoltageSource"}
+            want = {d.find_branch() for d in ckt.pl if d.find_branch() is not None}
+            want |= {d.find_branch() for d in ckt.devices if d.branch_kind == "source"}
         else:
             want = set(want_currents)
         sel = np.array([k for k, rr in enumerate(rc) if rr in want], dtype=int)

@@ -200,11 +200,6 @@ def _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, k: int = 6, sh
     return Verdict(not unstable.any(), lam, modes, st, int(lam.size), thr, "sparse")
 
 
-def analyze_sets(ckt: Circuit, state_sets, **kw) -> list:
-    """Verdicts for several diode-state sets (e.g. every set a transient visited)."""
-    return [analyze(ckt, states=s, **kw) for s in state_sets]
-
-
 def analyze_netlist(netlist, diode: str = "auto", **kw) -> Verdict:
     """Verdict of ``netlist`` at its DC operating point (diode states from the operating point)."""
     from circuitqp.sim.transient import operating_point

@@ -268,7 +268,7 @@ def _op_lcp(ckt: Circuit, u: np.ndarray) -> np.ndarray:
     p = len(ckt.pl)
     E = np.zeros((ckt.N, p))
     for k, d in enumerate(ckt.pl):
-        E[d.br, k] = 1.0
+        E[d.find_branch(), k] = 1.0
     Xe = lu.solve(E)
     Ev = _event_rows(ckt)          # OFF state: reverse voltage
     q = Ev @ x0
@@ -285,7 +285,7 @@ def _op_lcp(ckt: Circuit, u: np.ndarray) -> np.ndarray:
         ckt.set_states([0] * p)
         x = x0 + Xe @ i_d
         for k, d in enumerate(ckt.pl):
-            x[d.br] = i_d[k]
+            x[d.find_branch()] = i_d[k]
         ckt.set_states(on.astype(int))
     return x
 
@@ -1224,7 +1224,7 @@ def uic_state(ckt: Circuit, netlist) -> tuple:
     q0 = ckt.C @ x0
     for name, ic in dev.items():
         d = ckt.device(name)
-        if type(d).__name__ == "Capacitor":
+        if d.ic_kind == "voltage":
             a, b = d.idx
             va = x0[a] if a >= 0 else 0.0
             vb = x0[b] if b >= 0 else 0.0
@@ -1237,9 +1237,10 @@ def uic_state(ckt: Circuit, netlist) -> tuple:
                 x0[a] = ic
             elif a < 0 and b >= 0 and ckt.names[b] not in nodes:
                 x0[b] = -ic
-        elif hasattr(d, "br") and type(d).__name__ == "Inductor":
-            q0[d.br] += -d.value * (ic - x0[d.br])
-            x0[d.br] = ic
+        elif d.ic_kind == "current" and d.find_branch() is not None:
+            j = d.find_branch()
+            q0[j] += -d.value * (ic - x0[j])
+            x0[j] = ic
     return x0, q0
 
 
@@ -1247,9 +1248,8 @@ def operating_point_ic(ckt: Circuit, netlist, t: float = 0.0) -> np.ndarray:
     """DC operating point with the ``.ic`` nodes held at their values (SPICE: forced during the bias solution,
     released for the transient). Sets the PL device states of ``ckt``."""
     from circuitqp.netlist.ir import Component
-    from circuitqp.realize import copy_netlist
     _, nodes = initial_conditions(netlist, False)
-    mod = copy_netlist(netlist)
+    mod = netlist.copy()
     have = set(netlist.nodes())
     for k, (n, v) in enumerate(nodes.items()):
         if n not in have:
@@ -1330,7 +1330,7 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     else:
         x0 = operating_point(ckt, 0.0)
     rows = np.arange(ckt.n_nets)
-    vrows = [d.br for d in ckt.devices if type(d).__name__ == "VoltageSource"] if branches else []
+    vrows = [d.find_branch() for d in ckt.devices if d.branch_kind == "source"] if branches else []
     rows_out = np.concatenate([rows, np.array(vrows, int)]).astype(int)
     fallback = ""
     if method == "exact":
@@ -1367,7 +1367,7 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     names = ckt.node_names()
     nodes = {names[i]: Y[k] for k, i in enumerate(rows)}
     br = {f"i({d.name.lower()})": Y[rows.size + k]
-          for k, d in enumerate([d for d in ckt.devices if type(d).__name__ == "VoltageSource"])} if branches else {}
+          for k, d in enumerate([d for d in ckt.devices if d.branch_kind == "source"])} if branches else {}
     counters = dict(eng.counters)
     if fallback:
         counters["fallback"] = fallback

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from circuitqp.analysis import errormodel as EM
-from circuitqp.analysis import variations as V
+from circuitqp.board import variations as V
 from circuitqp.analysis.dynamic import DynamicConfig, DynamicConfigError, quiet, realize_sample, ripple
 from circuitqp.analysis.montecarlo import evaluate_sample, run_sweep
 from circuitqp.devices.opamp import PARTS, MacroBuilder, opamp_model

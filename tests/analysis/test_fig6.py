@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from circuitqp.analysis import crosstalk as xt
-from circuitqp.analysis import fig6
+from circuitqp import fig6
 from circuitqp.errors import InputError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

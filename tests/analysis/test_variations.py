@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from circuitqp.analysis import variations as V
+from circuitqp.board import variations as V
 from circuitqp.analysis.montecarlo import SweepProblem, evaluate_sample, run_sweep, sample_rngs
 from circuitqp.errors import InputError, RangeError
-from circuitqp.netlist import eseries
+from circuitqp.board import eseries
 
 from analysis_common import MAV_VARS, one_row_netlist
 

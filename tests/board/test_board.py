@@ -112,7 +112,7 @@ def test_step_from_previous_state_equals_a_continuous_transient(fast):
 
 
 def test_parallel_flights_are_bit_identical_to_sequential():
-    from circuitqp.board.fleet import board_seeds, fly_boards
+    from circuitqp.control.fleet import board_seeds, fly_boards
     seq = fly_boards(2, seed=5, duration=0.004, scheduler=None)
     par = fly_boards(2, seed=5, duration=0.004, scheduler="threads")
     assert [f["board_seed"] for f in seq] == board_seeds(2, 5)
@@ -124,7 +124,7 @@ def test_parallel_flights_are_bit_identical_to_sequential():
 
 
 def test_table_i_from_board_counts_settling_once():
-    from circuitqp.board.timing import hybrid_budget, interface_times, table_i_board
+    from circuitqp.control.board_timing import hybrid_budget, interface_times, table_i_board
     from circuitqp.control.timing import STANDARD_RATES_HZ, table_i_from_board
     rng = np.random.default_rng(4)
     ts = rng.uniform(5e-6, 80e-6, 200)
@@ -140,3 +140,28 @@ def test_table_i_from_board_counts_settling_once():
     # a board that does not settle in 10 % of the steps has no p95 budget
     bad = list(ts[:180]) + [None] * 20
     assert table_i_board(bad)["time_ms"] is None and table_i_board(bad)["loop_hz"] is None
+
+
+def test_closed_form_event_path_equals_the_event_driven_engine():
+    """A step that switches row diodes (a CBF row becomes active, then inactive): the closed form's event path
+    (modal solution per diode set, crossings proven/located on a bounded grid) equals the general event-driven
+    engine from the same state to one ADC LSB (it takes the 1 ns DAC ramp as an ideal step)."""
+    rng = np.random.default_rng(5)
+    h, A, b = _qp(rng, active=False)
+    b_act = b.copy()
+    b_act[0] = -8.0
+    T = 100e-6
+    out = {}
+    for fast in (False, True):
+        bd = Board(BoardConfig(), seed=13, fast=fast)
+        bd.reset(bd.program(h, A, b))
+        v = []
+        for bb in (b_act, b):
+            r = bd.step(bd.program(h, A, bb), T, settle_stop=False)
+            assert r["stable"]
+            v.append(bd.readout_nodes(bd.x).copy())
+        out[fast] = (np.array(v), dict(bd.counters))
+    lsb = BoardConfig().adc.lsb
+    assert out[True][1].get("piecewise", 0) >= 1 and out[True][1].get("piecewise_events", 0) >= 1
+    assert np.abs(out[True][0] - out[False][0]).max() <= lsb
+    assert np.abs(out[True][0][0] - out[True][0][1]).max() > 2 * lsb      # the active row moved the nets

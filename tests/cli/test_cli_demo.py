@@ -20,7 +20,7 @@ def test_demo_out_is_a_file_exit_2_unchanged(tmp_path, capsys):
 
 
 def test_fig6_reproduction_is_a_library_call():
-    from circuitqp.analysis import fig6
+    from circuitqp import fig6
     s, results = fig6.reproduce(fig6.Fig6Config(duration=0.3, seed=2), check=False)
     assert set(results) == {"prototype", "improved"} == set(s["rms_error_mps2"])
     for k, r in results.items():

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from circuitqp.analysis.errormodel import ErrorModel
+from circuitqp.errormodel import ErrorModel
 from circuitqp.control.backends import AnalogModelBackend
 from circuitqp.control.qp_builder import saturation_qp_example
 from circuitqp.errors import InputError

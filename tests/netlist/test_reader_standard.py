@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from circuitqp.devices.waveforms import from_wave
+from circuitqp.netlist.waveforms import from_wave
 from circuitqp.errors import InputError, NetlistError
 from circuitqp.netlist.spice import write_spice
 from circuitqp.netlist.spice_expr import Evaluator

@@ -3,9 +3,10 @@ form push the same force on x as the original QP's multipliers they map to (a li
 circuit multipliers are the reduced QP's."""
 import numpy as np
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from circuitqp.errors import RangeError
 from circuitqp.qp import QP
 from circuitqp.reductions import OneSidedRows, RowScaling, SignSplit
 from circuitqp.reductions.array_steps import row_multiplier_readout
@@ -85,7 +86,10 @@ def test_circuit_multipliers_satisfy_reduced_stationarity(seed, n):
     took: f = 0, no bounds) stationary: Ht z + A' y = 0 (the KCL derivation in row_multiplier_readout)."""
     rng = np.random.default_rng(seed)
     qp = mixed_qp(rng, n)
-    design = synthesize(qp)
+    try:
+        design = synthesize(qp)
+    except RangeError:          # not realizable in the resistor range / rails: the law is about realized arrays
+        assume(False)
     arr = design.array
     op = solve_dc(design.netlist, check=False, initial_on=design.dc_on)
     nodes, M = row_multiplier_readout(arr, design.volts_per_unit)

@@ -3,7 +3,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from circuitqp.devices.waveforms import from_wave
+from circuitqp.netlist.waveforms import from_wave
 from circuitqp.sim.transient import _eval_terms, _Sources
 
 

@@ -9,10 +9,10 @@ import pytest
 import sexpdata
 
 from circuitqp.errors import InputError, NetlistError
-from circuitqp.netlist import kicad
+from circuitqp.board import kicad
 from circuitqp.netlist.spice_reader import read_spice
-from circuitqp.netlist.eseries import UnknownSeriesError
-from circuitqp.netlist.footprints import DEFAULT_FOOTPRINTS, parse_footprint
+from circuitqp.board.eseries import UnknownSeriesError
+from circuitqp.board.footprints import DEFAULT_FOOTPRINTS, parse_footprint
 from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout
 
 KICAD_STD_LIBS = {"Resistor_SMD", "Capacitor_SMD", "Inductor_SMD", "Package_TO_SOT_SMD", "Diode_SMD", "Package_SO",

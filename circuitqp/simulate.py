@@ -1,7 +1,7 @@
 """Transient runs as the CLI and scripts use them: either engine behind one call, the ngspice run in the killable
 worker process, and the same stability verdict and settling time for both engines.
 
-    from circuitqp.sim.run import simulate, step_circuit
+    from circuitqp.simulate import simulate, step_circuit
     nl, step, stop = step_circuit(synthesize(qp), realization="opamp")
     res = simulate(nl, step, stop, engine="ngspice", timeout=120)     # never hangs, never crashes the caller
 """

@@ -2,7 +2,7 @@
 
 :func:`realize` maps every IR component to the value the board really has:
 
-* resistor ``R``           -> nearest E-series value (:mod:`circuitqp.netlist.eseries`);
+* resistor ``R``           -> nearest E-series value (:mod:`circuitqp.board.eseries`);
 * resistor with ``meta["digipot"]`` -> MCP4251 channel: ``R = R_AB * N / 256 + R_W`` with the smallest
   ``R_AB`` in {5k, 10k, 50k, 100k} that reaches the value (or ``meta["digipot_rab"]``) and the nearest code N;
 * negative resistor ``G a b a b -g`` -> negative-impedance converter; its set resistor is matched to the row's
@@ -29,9 +29,9 @@ import numpy as np
 
 from circuitqp.errors import CircuitQPError, InputError
 from circuitqp.names import safe_text
-from circuitqp.netlist import eseries
-from circuitqp.netlist.eseries import SnapError, UnknownSeriesError, format_si  # noqa: F401  (re-exported)
-from circuitqp.netlist.footprints import (DAC_BITS, DIGIPOT_RAB, DIGIPOT_RW, DIGIPOT_STEPS, MissingFootprintError)
+from circuitqp.board import eseries
+from circuitqp.board.eseries import SnapError, UnknownSeriesError, format_si  # noqa: F401  (re-exported)
+from circuitqp.board.footprints import (DAC_BITS, DIGIPOT_RAB, DIGIPOT_RW, DIGIPOT_STEPS, MissingFootprintError)
 from circuitqp.netlist.ir import GROUND, Netlist
 
 BOM_COLUMNS = ("Reference", "Value", "Tolerance", "Footprint", "Kind", "Quantity", "MPN")

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from circuitqp.errors import InputError, NetlistError, RangeError
-from circuitqp.netlist import bom, eseries, kicad
-from circuitqp.netlist.footprints import (DIGIPOT_RAB, DIGIPOT_RW, DIGIPOT_STEPS, FootprintError,
+from circuitqp.board import bom, eseries, kicad
+from circuitqp.board.footprints import (DIGIPOT_RAB, DIGIPOT_RW, DIGIPOT_STEPS, FootprintError,
                                           MissingFootprintError)
 from circuitqp.netlist.ir import GROUND, Component, Netlist
 from circuitqp.sim.dc import solve_dc

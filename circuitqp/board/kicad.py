@@ -39,10 +39,10 @@ from dataclasses import dataclass, field
 
 from circuitqp.errors import InputError, NetlistError
 from circuitqp.names import safe_text
-from circuitqp.netlist import bom, eseries
-from circuitqp.netlist.bom import natural_key
-from circuitqp.netlist.eseries import format_si
-from circuitqp.netlist.footprints import (DAC_CHANNELS, DIGIPOT_RAB, MAX_CONNECTOR_PINS, PARTS, PartSpec,
+from circuitqp.board import bom, eseries
+from circuitqp.board.bom import natural_key
+from circuitqp.board.eseries import format_si
+from circuitqp.board.footprints import (DAC_CHANNELS, DIGIPOT_RAB, MAX_CONNECTOR_PINS, PARTS, PartSpec,
                                           connector_spec, footprint_for, merged_footprints, skidl_module,
                                           symbol_pins, _symbol_template)
 from circuitqp.netlist.ir import GROUND, Netlist, atomic_write_many
