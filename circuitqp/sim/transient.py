@@ -203,6 +203,18 @@ def operating_point(ckt: Circuit, t: float = 0.0, x_guess=None, hint=None) -> np
 BLOCK_PIVOT_MIN = 400   # PL devices above which the DC first tries block pivoting (Lemke is dense, O(p^2) memory)
 
 
+def _violations(ckt, u):
+    """DC solution x of the current PL states, their switching functions g, tolerances and the indices of the
+    violating devices (g < -tol); all None when the state set is singular."""
+    try:
+        x = _factor(ckt, ckt.G).solve(u)
+    except SingularCircuitError:
+        return None, None, None, None
+    g = _event_rows(ckt) @ x
+    tol = _event_tols(ckt, *_scales(ckt, x))
+    return x, g, tol, np.flatnonzero(g < -tol)
+
+
 def _op_block(ckt, u, states=None, max_iter: int = 60):
     """Consistent PL states by block principal pivoting: solve, switch every violating device at once, repeat;
     one sparse LU per iteration. None when it stalls (the violation count does not drop for 5 iterations, or
@@ -211,13 +223,9 @@ def _op_block(ckt, u, states=None, max_iter: int = 60):
     seen = set()
     best, stall = None, 0
     for _ in range(max_iter):
-        try:
-            x = _factor(ckt, ckt.G).solve(u)
-        except SingularCircuitError:
+        x, g, tol, bad = _violations(ckt, u)
+        if x is None:
             return None
-        g = _event_rows(ckt) @ x
-        tol = _event_tols(ckt, *_scales(ckt, x))
-        bad = np.flatnonzero(g < -tol)
         if not bad.size:
             return x
         if best is None or bad.size < best:
@@ -241,13 +249,9 @@ def _op_greedy(ckt, u, states, max_flips=None):
     ckt.set_states(states)
     seen = {ckt.states()}
     for _ in range(max_flips or 2 * len(ckt.pl) + 10):
-        try:
-            x = _factor(ckt, ckt.G).solve(u)
-        except SingularCircuitError:
+        x, g, tol, bad = _violations(ckt, u)
+        if x is None:
             return None
-        g = _event_rows(ckt) @ x
-        tol = _event_tols(ckt, *_scales(ckt, x))
-        bad = np.flatnonzero(g < -tol)
         if not bad.size:
             return x
         k = int(bad[np.argmax(-g[bad] / tol[bad])])
