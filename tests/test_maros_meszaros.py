@@ -1,5 +1,5 @@
 """Shared Maros–Meszaros problems through the array: the realizable ones match casadi through the ideal circuit
-(1e-6 relative) and through ngspice .op (1e-3 relative, where it reaches that — see docs/netlists.md); the
+(1e-6 relative) and through ngspice .op (1e-5 relative, the export goal of issue 10; measured ≤ 7.2e-8 — see docs/reliability.md); the
 unrealizable ones fail with the named exception. Lists come from tools/mm_realizability.py."""
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from circuitqp.reference import solve_reference
 from circuitqp.sim.ngspice_proc import run_op_isolated as run_op   # killable worker: a stuck .op cannot block
 from circuitqp.synth import synthesize
 
-# every realizable problem: ngspice .op on the exported netlist within 1e-3 (measured figures in docs/netlists.md)
+# every realizable problem: ngspice .op on the exported netlist within 1e-5 (measured ≤ 7.2e-8, docs/reliability.md)
 REALIZABLE = ("HS268", "S268", "QPTEST", "QPCBLEND", "DUALC1")
 # singular-H problems that synthesize with regularize = f * max|H_ij| (ideal circuit vs the regularized optimum)
 REGULARIZED = {"TAME": 1e-2, "HS51": 1e-2, "HS52": 1e-4}
@@ -44,7 +44,7 @@ def test_realizable_problem_matches_reference(mm_dir, name):
     x = d.netlist.readout.apply(run_op(d.netlist, timeout=60))
     assert x.shape == (qp.n,) and np.all(np.isfinite(x))
     err = _rel(x, ref.x)
-    assert err < 1e-3, f"{name}: ngspice .op error {err:.2e}"
+    assert err < 1e-5, f"{name}: ngspice .op error {err:.2e}"
 
 
 @pytest.mark.parametrize("name", sorted(REGULARIZED))
