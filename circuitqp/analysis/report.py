@@ -443,6 +443,10 @@ def summarize(a, prob, results, tols, bits_l, cpfs, parts, order, rows) -> tuple
         "stable_fraction": EM.stable_fraction(main.records) if K else None,
         "dynamic_off": K == 0,
         "dc_valid_fraction": sum(r["ok"] for r in main.records) / len(main.records),
+        # each sample's KKT certificate against the nominal QP (circuitqp.certificate, Monte Carlo tolerance): the
+        # RMS above is over every solved sample on purpose (a varied board answers a perturbed QP), and how many of
+        # them are still within tolerance of the nominal KKT point is said here, not hidden
+        "certificates": {k: v for k, v in main.summary().items() if k != "failed_indices"},
         "error_model": os.path.abspath(mpath), "validation": val, "law_validation": law_val,
         "tolerance_sweep": tol_rows, "digipot_sweep": bit_rows, "digipot_rows": rows,
         "coupling_sweep": c_rows, "opamp_sweep": part_rows,
@@ -572,6 +576,10 @@ def _markdown(s, plots) -> str:
                 == s["tolerance_from_law"]["grid_max_pct"] else "")]) + [
              "", "## Main sweep", "",
              f"- samples: {s['samples']}, DC-valid fraction {f(s['dc_valid_fraction'])}",
+             f"- KKT certificates against the nominal QP (tolerance of circuitqp.certificate for Monte Carlo): "
+             f"{s['certificates']['certified']} certified, {s['certificates']['failed_certificate']} failed (their "
+             f"answers are off by more than the tolerance, as the parts make them), "
+             f"{s['certificates']['uncertified']} not checked",
              f"- RMS error (DC): {f(s['rms_error'])} ({f(s['rms_error_pct_range'])} % of range)",
              f"- RMS error at the ADC instant (op-amp realization, {s['settling_samples']} samples): "
              f"{f(s['rms_error_dynamic'])} ({f(s['rms_error_dynamic_pct_range'])} % of range)",

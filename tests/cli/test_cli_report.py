@@ -42,6 +42,11 @@ def test_report_writes_summary_model_and_plots(tmp_path, capsys):
     assert s["settling"]["p95"] == (pytest.approx(float(np.quantile(st, 0.95))) if st else None)
     assert s["settling_time_s"] == {k: s["settling"][k] for k in ("median", "p95", "max")}
     assert all(v > 0 for v in st)
+    # the certificate counts are the samples' own flags (circuitqp.certificate per Monte Carlo sample)
+    c = s["certificates"]
+    assert c["certified"] == sum(r.get("certified") is True for r in recs)
+    assert c["failed_certificate"] == sum(r.get("certified") is False for r in recs)
+    assert c["certified"] + c["failed_certificate"] + c["uncertified"] == s["samples"]
     assert [r["c_pf"] for r in s["coupling_sweep"]] == [1.0, 10.0] and len(s["opamp_sweep"]) == 2
     assert [r["part"] for r in s["opamp_sweep"]] == ["TLV9062", "OPA2365"]
     for r in s["opamp_sweep"]:
@@ -49,6 +54,7 @@ def test_report_writes_summary_model_and_plots(tmp_path, capsys):
     assert s["cheapest_opamp"] == _cheapest_part(s["opamp_sweep"], s["part_order"], s["budget_pct_range"])
     md = (out / "report.md").read_text()
     assert md.startswith("# Accuracy report") and "cheapest resistor tolerance" in md
+    assert f"{c['certified']} certified, {c['failed_certificate']} failed" in md
     for f in ("report.html", "error_hist.png", "settling_waveforms.png", "error_vs_tolerance.png",
               "error_vs_digipot_bits.png", "error_vs_coupling.png", "stability_fraction.png"):
         assert (out / f).read_bytes()[:4] == b"\x89PNG" or f.endswith(".html"), f
