@@ -215,21 +215,27 @@ def run_transient(netlist, step: float, stop: float, start: float = 0.0, tmax: f
     ``grid``: interpolate onto the native engine's grid start, start+step, ..., stop (linear); ``tmax`` (s) caps
     ngspice's internal step (default: step)."""
     import time as _t
-    from circuitqp.sim.result import TransientResult
-    from circuitqp.sim.transient import check_tran, output_grid
+    from circuitqp.sim.transient import check_tran
     step, stop, start = check_tran(step, stop, start)
     t0 = _t.perf_counter()
     res = run_deck(tran_deck(netlist, step, stop, start, tmax or step, uic), timeout)
-    wall = _t.perf_counter() - t0
-    v = res["vectors"]
-    if "time" not in v:
-        raise NgspiceError("ngspice transient produced no time vector")
-    tt = np.real(v["time"])
-    nodes, branches = _split_vectors(v)
+    return transient_result(res["vectors"], step, stop, start, grid, _t.perf_counter() - t0)
+
+
+def transient_result(vectors: dict, step: float, stop: float, start: float, grid: bool, wall: float, **counters):
+    """TransientResult from ngspice's vectors ({name: array}) of a transient; ``grid`` interpolates onto the native
+    engine's grid start, start+step, ..., stop (s). Shared by the in-process and the worker paths."""
+    from circuitqp.sim.result import TransientResult
+    from circuitqp.sim.transient import output_grid
+    if "time" not in vectors:
+        raise NgspiceError("ngspice transient produced no time vector (does the deck hold a .tran card?)")
+    tt = np.real(vectors["time"])
+    nodes, branches = _split_vectors(vectors)
+    points = int(tt.size)
     if grid:
         tg = output_grid(step, stop, start)
         nodes = {k: np.interp(tg, tt, a) for k, a in nodes.items()}
         branches = {k: np.interp(tg, tt, a) for k, a in branches.items()}
         tt = tg
     return TransientResult(engine="ngspice", time=tt, nodes=nodes, branches=branches, stable=None,
-                           message="ok", counters={"points": int(np.real(v["time"]).size), "wall_s": wall})
+                           message="ok", counters={"points": points, "wall_s": wall, **counters})

@@ -177,31 +177,14 @@ def run_transient_isolated(netlist_or_deck, step: float, stop: float, start: flo
     in-worker halt attempt separately. Errors keep their type (NetlistError for a deck ngspice rejects)."""
     import time as _t
 
-    import numpy as np
-
-    from circuitqp.sim.ngspice import _split_vectors, tran_deck
-    from circuitqp.sim.result import TransientResult
+    from circuitqp.sim.ngspice import tran_deck, transient_result
     from circuitqp.sim.transient import check_tran
     step, stop, start = check_tran(step, stop, start)
     timeout = _check_timeout(timeout)
     t0 = _t.perf_counter()
     res = _WORKER.run_deck(tran_deck(netlist_or_deck, step, stop, start, tmax or step, uic), timeout,
                            inner_timeout=inner_timeout)
-    wall = _t.perf_counter() - t0
-    v = res["vectors"]
-    if "time" not in v:
-        raise NgspiceError("ngspice transient produced no time vector (does the deck hold a .tran card?)")
-    tt = np.real(v["time"])
-    nodes, branches = _split_vectors(v)
-    points = int(tt.size)
-    if grid:
-        from circuitqp.sim.transient import output_grid
-        tg = output_grid(step, stop, start)
-        nodes = {k: np.interp(tg, tt, a) for k, a in nodes.items()}
-        branches = {k: np.interp(tg, tt, a) for k, a in branches.items()}
-        tt = tg
-    return TransientResult(engine="ngspice", time=tt, nodes=nodes, branches=branches, stable=None,
-                           message="ok", counters={"points": points, "wall_s": wall, "isolated": True})
+    return transient_result(res["vectors"], step, stop, start, grid, _t.perf_counter() - t0, isolated=True)
 
 
 def _check_timeout(timeout) -> float:
