@@ -19,6 +19,46 @@ from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout
 EQ, INEQ = 0, 1
 
 
+@dataclass(frozen=True)
+class RowRoles:
+    """The declared names of the array's circuit elements (the one place they are made; callers look them up here
+    instead of rebuilding or parsing names). Per row i (lists of length ``rows``): ``centre`` node (the star centre,
+    whose voltage carries the row multiplier), ``tail`` node (where the negative resistor starts: the diode's cathode
+    on an inequality row, else the centre), ``diode`` name (None on equality rows), ``negres`` name (the
+    self-controlled G), ``source`` name and ``source_node`` (None / ``"0"`` for an equality row with input 0 V,
+    tied to ground), ``stars`` (the star resistor names of each row; None unless asked for). ``variables``: the
+    2n array node names (``z<j>`` then ``zn<j>``); ``branches``: the shaping resistor names."""
+
+    centre: list
+    tail: list
+    diode: list
+    negres: list
+    source: list
+    source_node: list
+    stars: list | None
+    variables: list
+    branches: list
+
+    def net_class(self) -> dict:
+        """{net: "variable" | "row" | "source"} of the array's nets (``Netlist.meta["net_class"]``, which
+        :func:`circuitqp.realize.net_class` reads before it falls back to matching names): the 2n variable nodes,
+        each row's centre and tail, each row's source node."""
+        out = dict.fromkeys(self.variables, "variable")
+        out.update(dict.fromkeys(self.centre, "row"))
+        out.update(dict.fromkeys(self.tail, "row"))
+        out.update((n, "source") for n in self.source_node if n != GROUND)
+        return out
+
+    def row_of(self) -> dict:
+        """{element or node name: row index} for every per-row name (centre, tail, diode, negres, source)."""
+        out = {}
+        for field_ in (self.centre, self.tail, self.diode, self.negres, self.source):
+            for i, name in enumerate(field_):
+                if name is not None:
+                    out.setdefault(name, i)
+        return out
+
+
 @dataclass
 class Branches:
     """Two-terminal resistors between array nodes: a (k,), b (k,) node indices (-1 = ground), g (k,) in S."""
@@ -109,10 +149,32 @@ class ArrayProblem:
         T = self.kappa * self.Ht
         return float(sp.linalg.norm(Hr - T) / sp.linalg.norm(T))
 
-    # -------------------------------------------------------------- netlist
+    # -------------------------------------------------------------- roles and netlist
+    def roles(self, vin: np.ndarray | None = None, stars: bool = False) -> RowRoles:
+        """:class:`RowRoles` of the array's netlist with row inputs ``vin`` (V, (rows,); default :meth:`v_in`):
+        the names :meth:`to_netlist` gives its nodes and elements (``stars``: also the star resistor names,
+        O(nnz) strings; else ``stars`` is None)."""
+        vin = self.v_in() if vin is None else np.asarray(vin, dtype=float)
+        W = sp.csr_matrix(self.W)
+        rows = range(self.rows)
+        centre = [f"c{i}" for i in rows]
+        ineq = [self.kind[i] == INEQ for i in rows]
+        grounded = [bool(vin[i] == 0.0 and self.kind[i] == EQ) for i in rows]
+        return RowRoles(
+            centre=centre,
+            tail=[f"m{i}" if ineq[i] else centre[i] for i in rows],
+            diode=[f"DR{i}" if ineq[i] else None for i in rows],
+            negres=[f"GN{i}" for i in rows],
+            source=[None if grounded[i] else f"VIN{i}" for i in rows],
+            source_node=[GROUND if grounded[i] else f"s{i}" for i in rows],
+            stars=[[f"RS{i}_{self.node_name(k)}" for k in W.indices[W.indptr[i]:W.indptr[i + 1]]] for i in rows]
+            if stars else None,
+            variables=[self.node_name(k) for k in range(2 * self.n)],
+            branches=[f"RB{k}" for k in range(len(self.branches))])
+
     def to_netlist(self, readout: Readout | None, diode_model: tuple, title: str = "circuitqp array",
                    vin_override: np.ndarray | None = None) -> Netlist:
-        """Netlist IR of the physical array (requires conductances in S).
+        """Netlist IR of the physical array (requires conductances in S), named by :meth:`roles`.
 
         ``diode_model`` = (name, {params}); ``vin_override`` replaces row input voltages (V)."""
         nl = Netlist(title=title)
@@ -120,23 +182,24 @@ class ArrayProblem:
         W = sp.csr_matrix(self.W)
         S = self.row_sums()
         vin = self.v_in() if vin_override is None else vin_override
+        r = self.roles(vin, stars=True)
         for i in range(self.rows):
-            c = f"c{i}"
+            c = r.centre[i]
             lo, hi = W.indptr[i], W.indptr[i + 1]
-            for k, g in zip(W.indices[lo:hi], W.data[lo:hi]):
-                nl.add(Component("R", f"RS{i}_{self.node_name(k)}", (c, self.node_name(k)), 1.0 / g, role="star",
+            for name, k, g in zip(r.stars[i], W.indices[lo:hi], W.data[lo:hi]):
+                nl.add(Component("R", name, (c, self.node_name(k)), 1.0 / g, role="star",
                                  meta={"row": i, "node": self.node_name(k)}))
-            tail = c
-            if self.kind[i] == INEQ:
-                tail = f"m{i}"
-                nl.add(Component("D", f"DR{i}", (c, tail), model=diode_model[0], role="diode", meta={"row": i}))
-            src = GROUND if vin[i] == 0.0 and self.kind[i] == EQ else f"s{i}"
-            nl.add(Component("G", f"GN{i}", (tail, src, tail, src), -S[i], role="negres", meta={"row": i}))
-            if src != GROUND:
-                nl.add(Component("V", f"VIN{i}", (src, GROUND), float(vin[i]), role="rowsrc", meta={"row": i}))
+            tail = r.tail[i]
+            if r.diode[i] is not None:
+                nl.add(Component("D", r.diode[i], (c, tail), model=diode_model[0], role="diode", meta={"row": i}))
+            src = r.source_node[i]
+            nl.add(Component("G", r.negres[i], (tail, src, tail, src), -S[i], role="negres", meta={"row": i}))
+            if r.source[i] is not None:
+                nl.add(Component("V", r.source[i], (src, GROUND), float(vin[i]), role="rowsrc", meta={"row": i}))
         br = self.branches
         for k in range(len(br)):
             a, b = self.node_name(int(br.a[k])), self.node_name(int(br.b[k]))
-            nl.add(Component("R", f"RB{k}", (a, b), 1.0 / br.g[k], role=str(br.role[k]), meta={"branch": k}))
+            nl.add(Component("R", r.branches[k], (a, b), 1.0 / br.g[k], role=str(br.role[k]), meta={"branch": k}))
         nl.readout = readout
+        nl.meta["net_class"] = r.net_class()
         return nl

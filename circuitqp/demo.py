@@ -85,6 +85,25 @@ def _board(out_dir: str, quick: bool, report: dict) -> None:
           f"settling median {np.median(st) if st.size else float('nan'):.3g} s over {st.size} steps")
     report["board/0"] = {"collisions": s.get("collisions"), "min_barrier": f["min_barrier"],
                          "real_time_factor": rtf, "counters": f["counters"]}
+    row, line = table_i_line(f["settling_s"])
+    print(f"    {line}")
+    report["board/0"]["table_i"] = row
+
+
+def table_i_line(settling_s, quantile: float = 0.95) -> tuple:
+    """(row, text) of Table I's hybrid row from a board's simulated per-step settling times ``settling_s`` (s,
+    NaN = not settled; :func:`circuitqp.control.timing.table_i_from_board`: interface times from the parts'
+    datasheets + the settling ``quantile``, counted once) against the paper's 0.6 ms."""
+    from circuitqp.control.timing import table_i_from_board
+    r = table_i_from_board(settling_s, quantile=quantile)
+    b = r["breakdown_ms"]
+    if r["time_ms"] is None:
+        return r, (f"Table I from the simulation: no hybrid step time — the settling p{quantile * 100:g} step did "
+                   f"not settle by the ADC sample (paper: {r['paper_ms']:g} ms)")
+    iface = r["time_ms"] - b["settle"]
+    return r, (f"Table I from the simulation: hybrid {r['time_ms']:.3f} ms = interface {iface:.3f} ms + settling "
+               f"p{quantile * 100:g} {b['settle']:.3f} ms (paper: {r['paper_ms']:g} ms) -> highest loop rate "
+               f"{r['loop_hz']:g} Hz (max {r['max_hz']:.0f} Hz)")
 
 
 def _fitted_model_flight(out_dir: str, quick: bool, report: dict) -> None:

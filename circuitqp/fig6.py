@@ -12,6 +12,14 @@ aggressors — and mu = clip(mu_d + mu_qp, mu_min, mu_max) takes effect after th
 1 kHz attitude loop (quaternion attitude control, motor mixing, RK4 plant, ``circuitqp.control.dynamics``). The
 motor PWM duties that drive the aggressors come from the plant's motor thrusts at t_k.
 
+Refinement rounds (``Fig6Config.rounds`` K, :class:`circuitqp.control.rounds.RefinedBackend`): the crosstalk model
+is a closed-form evaluator, not a backend, so the rounds are applied at that level: the evaluator is wrapped as a
+backend (:class:`CrosstalkBackend`) whose k-th solve of a step is the same fixed circuit with the k-th box as its
+DAC values, sampled at t_k + k * round_s + sample_delay + its own jitter (each round is one more DAC update,
+settling window and ADC read; the PWM phase moves on), and RefinedBackend forms the residual box problems exactly
+as for any backend. The budget is 0.6 ms + K x round_s (:func:`round_time_s`) and the loop runs at the largest
+standard rate whose period holds it (:func:`rate_for_rounds`).
+
 Error: e_k = mu_qp,analog - mu_qp,digital (3,) [m/s^2]; RMS over all steps and axes, and as a percentage of the
 solver output range (the full-scale span 2 * full_scale of each mu_qp channel, 10 m/s^2 by default; the paper's
 0.4-0.5 m/s^2 = 4-5 % implies a ~10 m/s^2 range).
@@ -47,9 +55,17 @@ class Fig6Config:
     full_scale: float = 5.0
     seed: int = 0
     H_qp: tuple = (1.0, 1.0, 1.0)
+    rounds: int = 0
+    error_pct: float = 4.5
 
     def validate(self) -> "Fig6Config":
-        """Raise InputError for bad numbers; return self."""
+        """Raise InputError for bad numbers; return self. ``rounds``: extra refinement rounds per step (int >= 0);
+        ``error_pct``: the rounds' prior one-shot error, % of the output range (default 4.5 = the prototype's
+        calibrated RMS error)."""
+        from circuitqp.control.rounds import check_rounds
+        check_rounds(self.rounds, "fig6 rounds")
+        if not (math.isfinite(self.error_pct) and 0 < self.error_pct <= 100):
+            raise InputError(f"fig6 error_pct = {self.error_pct!r}: must be in (0, 100] %")
         st = np.asarray(self.steps, float)
         if st.ndim != 2 or st.shape[1] != 4 or st.shape[0] < 1 or not np.all(np.isfinite(st)):
             raise InputError(f"fig6 steps: need finite rows (t, x, y, z), got shape {st.shape}")
@@ -107,6 +123,66 @@ def metrics(err: np.ndarray, output_range: float, digital: np.ndarray) -> dict:
             "output_range_mps2": float(output_range)}
 
 
+#: Row sources and read outputs of the Section V array (rows [I; -I], mu_qp (3,)).
+FIG6_ROWS, FIG6_OUTPUTS = 6, 3
+
+
+def round_time_s(n_rows: int = FIG6_ROWS, n_outputs: int = FIG6_OUTPUTS) -> dict:
+    """Time of one extra refinement round of the Section V array [s], from the Table I timing model
+    (:class:`circuitqp.control.timing.TimingModel` defaults): DAC frames of ``n_rows`` row sources, one settling
+    window (0.5435 ms, the Table I allocation), ``n_outputs`` ADC conversions and the residual arithmetic
+    (:func:`circuitqp.control.timing.refine_round_ops`). Returns the breakdown with "total"."""
+    from circuitqp.control.timing import MCU, TimingModel, refine_round_ops
+    tm = TimingModel()
+    ops = refine_round_ops(n_rows, n_outputs)
+    mcu = MCU()
+    b = {"round_dac": n_rows * (tm.dac_bits_per_frame / tm.spi_hz + tm.spi_gap_s),
+         "round_settle": tm.default_settle_s(), "round_adc": n_outputs * tm.adc_s_per_channel,
+         "round_arithmetic": (ops["mac"] * mcu.cycles_mac + ops["div"] * mcu.cycles_div) / mcu.f_clk}
+    b["total"] = sum(b.values())
+    return b
+
+
+def rate_for_rounds(rounds: int, base_budget_s: float = 0.6e-3) -> tuple:
+    """(budget [s], loop rate [Hz]) for ``rounds`` extra rounds: base budget + rounds x :func:`round_time_s`,
+    and the largest standard rate (2000, 1000, 500, ... Hz) whose period holds it."""
+    from circuitqp.control.rounds import check_rounds
+    from circuitqp.control.timing import position_loop_rate
+    k = check_rounds(rounds, "fig6 rounds")
+    b = base_budget_s + k * round_time_s()["total"]
+    return b, position_loop_rate({"total": b})
+
+
+class CrosstalkBackend:
+    """The crosstalk evaluator as a QP backend for :class:`circuitqp.control.rounds.RefinedBackend`: the k-th
+    ``solve`` after :meth:`start` is sampled at t0 + k * round_s + jitter_k (jitter_0 given, the others drawn
+    from ``rng``); answers (3,) [m/s^2] of the box of the FilterData passed (A rows are ignored: the Section V
+    array has none). ``infos`` holds the evaluator's info of every solve of the step."""
+
+    name = "analog-crosstalk"
+    latency_s = 0.0
+
+    def __init__(self, ev, round_s: float, jitter_rms: float, rng, check: bool = True):
+        self.ev, self.round_s, self.jitter_rms, self.rng, self.check = ev, float(round_s), jitter_rms, rng, check
+        self.ranges = np.full(3, ev.circ.output_range)
+
+    def start(self, duties, t0: float, jitter0: float) -> None:
+        self.duties, self.t0, self.k, self.jitter0 = duties, float(t0), 0, float(jitter0)
+        self.infos = []
+
+    def solve(self, data):
+        from circuitqp.control.backends import BackendResult
+        jit = self.jitter0 if self.k == 0 else self.jitter_rms * float(self.rng.standard_normal())
+        z, info = self.ev.solve(data.lb, data.ub, self.duties, self.t0 + self.k * self.round_s + jit,
+                                check=self.check)
+        self.k += 1
+        self.infos.append(info)
+        return BackendResult(x=np.asarray(z, float), latency_s=0.0, info={"status": "optimal"})
+
+    def describe(self) -> dict:
+        return {"name": self.name, "preset": self.ev.preset.name}
+
+
 def fly(preset="prototype", cfg: Fig6Config | None = None, circ: xt.SaturationCircuit | None = None,
         progress=None, check: bool = True) -> Fig6Result:
     """Fly the Fig. 6 step sequence with the analog filter under crosstalk ``preset`` (name or
@@ -155,6 +231,13 @@ def fly(preset="prototype", cfg: Fig6Config | None = None, circ: xt.SaturationCi
     flip = np.zeros(n, bool)
     mu_now = np.zeros(3)
     K = lqr.K
+    refined = None
+    if cfg.rounds:
+        from circuitqp.control.rounds import RefinedBackend
+        xb = CrosstalkBackend(ev, round_time_s()["total"], preset.sample_jitter,
+                              np.random.default_rng([cfg.seed, 1]), check=check)
+        refined = RefinedBackend(xb, cfg.rounds, ranges=xb.ranges, error_pct=cfg.error_pct)
+        n_acc = 0
     for k in range(n):
         t = k * period
         r_ref = step_reference(t, steps)
@@ -165,7 +248,14 @@ def fly(preset="prototype", cfg: Fig6Config | None = None, circ: xt.SaturationCi
         data.lb, data.ub, data.mu_d = lb, ub, mu_d
         z_dig = dig.solve(data).x
         duties = xt.motor_duty(x[13:17], params.f_max)
-        z_an, info = ev.solve(lb, ub, duties, t + preset.sample_delay + jitter[k], check=check)
+        if refined is None:
+            z_an, info = ev.solve(lb, ub, duties, t + preset.sample_delay + jitter[k], check=check)
+        else:
+            xb.start(duties, t + preset.sample_delay, jitter[k])
+            rr = refined.solve(data)
+            z_an = rr.x
+            n_acc += rr.info.get("rounds_accepted", 0)
+            info = dict(xb.infos[0], flip_risk=any(i["flip_risk"] for i in xb.infos))
         mu_c = np.minimum(np.maximum(mu_d + z_an, mu_min), mu_max)
         L["r"][k], L["r_ref"][k], L["mu_d"][k] = x[0:3], r_ref, mu_d
         L["an"][k], L["dg"][k], L["rip"][k] = z_an, z_dig, info["ripple"]
@@ -187,7 +277,11 @@ def fly(preset="prototype", cfg: Fig6Config | None = None, circ: xt.SaturationCi
              rms_error_unflagged_mps2=float(np.sqrt(np.mean(err[~flip] ** 2))) if (~flip).any() else None,
              saturated_steps=int(np.count_nonzero(np.abs(L["dg"]).max(axis=1) > 1e-9)),
              tracking_rms_m=float(np.sqrt(np.mean(np.sum((L["r"] - L["r_ref"]) ** 2, axis=1)))),
+             rounds=int(cfg.rounds), rate_hz=float(cfg.rate_hz), budget_s=float(cfg.budget_s),
              wall_s=time.perf_counter() - wall0)
+    if refined is not None:
+        m.update(rounds_accepted=int(n_acc), rounds_total=int(n * cfg.rounds), error_pct_prior=cfg.error_pct,
+                 round_s=round_time_s()["total"])
     res.metrics = m
     return res
 
@@ -225,8 +319,8 @@ def validate_steps(res: Fig6Result, preset=None, circ: xt.SaturationCircuit | No
     with and ``n_each`` without the flip-risk flag (seeded). For each, the step's box and motor duties are run
     through :func:`circuitqp.analysis.crosstalk.transient_reference` (exact engine, ``periods_settle`` PWM
     periods; the BDF engine when the exact one refuses, e.g. on chattering diodes; each run is abandoned after
-    ``timeout_s`` s of wall time, main thread only) and compared at 8 phases. Returns {"flagged": [...], "unflagged": [...]} with per-step max |diff|
-    [m/s^2] and peak-to-peak ripple, plus summary maxima."""
+    ``timeout_s`` s of wall time, main thread only) and compared at 8 phases. Returns {"flagged": [...],
+    "unflagged": [...]} with per-step max |diff| [m/s^2] and peak-to-peak ripple, plus summary maxima."""
     from circuitqp.control.crazyflie import accel_bounds
     preset = xt.get_preset(preset or res.preset)
     circ = circ or xt.saturation_circuit()
@@ -292,9 +386,39 @@ class _time_limit:
 
 
 # ------------------------------------------------------------------------------------------------ reproduction
+def rounds_table(cfg: Fig6Config | None = None, presets=("prototype",), rounds=(0, 1, 2), check: bool = True,
+                 circ: xt.SaturationCircuit | None = None, log=None) -> list:
+    """RMS mu_qp error with K extra refinement rounds (each K in ``rounds``) against the budget they cost: for
+    every preset and K, the flight of ``cfg`` (its duration, seed, error_pct) at the budget 0.6 ms + K x
+    :func:`round_time_s` and the largest standard rate that holds it (:func:`rate_for_rounds`). Rows: preset,
+    rounds, rate_hz, budget_ms, round_ms, rms_error_mps2, rms_error_pct_range, rms_error_unflagged_mps2,
+    flip_risk_steps, steps, rounds_accepted, tracking_rms_m, wall_s."""
+    cfg = (cfg or Fig6Config()).validate()
+    circ = circ or xt.saturation_circuit(h=cfg.H_qp, full_scale=cfg.full_scale)
+    log = log or (lambda s: None)
+    rows = []
+    for name in presets:
+        p = xt.get_preset(name) if isinstance(name, str) else name
+        for k in rounds:
+            b, rate = rate_for_rounds(k)
+            c = Fig6Config(**{**cfg.__dict__, "rounds": int(k), "rate_hz": rate, "budget_s": b})
+            m = fly(p, c, circ=circ, check=check).metrics
+            row = {"preset": p.name, "rounds": int(k), "rate_hz": rate, "budget_ms": b * 1e3,
+                   "round_ms": round_time_s()["total"] * 1e3, "rms_error_mps2": m["rms_error_mps2"],
+                   "rms_error_pct_range": m["rms_error_pct_range"],
+                   "rms_error_unflagged_mps2": m["rms_error_unflagged_mps2"], "flip_risk_steps": m["flip_risk_steps"],
+                   "steps": m["steps"], "rounds_accepted": m.get("rounds_accepted", 0),
+                   "tracking_rms_m": m["tracking_rms_m"], "wall_s": m["wall_s"]}
+            rows.append(row)
+            log(f"{p.name:10s} K={k}: {rate:g} Hz, budget {b * 1e3:.3f} ms, RMS {m['rms_error_mps2']:.4f} m/s^2 = "
+                f"{m['rms_error_pct_range']:.3f} % of range, {m['wall_s']:.1f} s")
+    return rows
+
+
 def reproduce(cfg: Fig6Config | None = None, presets=("prototype", "improved"), check: bool = True,
-              validate: int = 0, log=None) -> tuple:
+              validate: int = 0, log=None, rounds=()) -> tuple:
     """Fly every crosstalk preset through the Fig. 6 steps; returns (summary dict, {preset: Fig6Result}).
+    With ``rounds`` (e.g. (0, 1, 2)) also ``summary["rounds"]`` = :func:`rounds_table` for the same presets.
 
     summary: RMS error of mu_qp per preset (m/s^2 and % of the output range, per axis), flip-risk steps, c_agg (F),
     output range (m/s^2), steps, duration (s), seed, rate (Hz), wall time (s); with ``validate`` N > 0 also the
@@ -325,6 +449,8 @@ def reproduce(cfg: Fig6Config | None = None, presets=("prototype", "improved"), 
         "rate_hz": cfg.rate_hz, "wall_s": time.perf_counter() - t0,
         "calibration": "prototype c_agg CALIBRATED to the paper's 4-5 % (target 4.5 %); see docs/fig6.md",
     }
+    if rounds:
+        summary["rounds"] = rounds_table(cfg, presets, rounds, check=check, circ=circ, log=log)
     if validate > 0:
         summary["validation"] = {}
         for p in presets:

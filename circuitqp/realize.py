@@ -51,14 +51,17 @@ def net_class(nl: Netlist, net: str) -> str:
 
 
 def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_port: str = "ocs",
-            nic_ratio: float = 0.1, nic_r2: float = 10e3, nic_comp: float = 0.0, nic_margin: float = 0.0,
+            nic_ratio: float = 0.1, nic_r2: float = 10e3, nic_comp: "float | str | AutoComp" = 0.0,
+            nic_margin: float = 0.0,
             diodes: str = "keep", superdiode_gm: float = 1e-4,
             rails: tuple | None = None, slew: bool = True, parasitics: "Parasitics | None" = None,
-            nic_min_headroom: float = 0.05, nic_exact: bool = True, nic_margin_tol: float = 1e-4) -> Netlist:
+            nic_min_headroom: float = 0.05, nic_exact: bool = True, nic_margin_tol: float = 1e-4,
+            nic_comp_excess: float | None = None, nic_comp_floor: float | None = None) -> Netlist:
     """A new netlist for ``realization`` "ideal" or "opamp" (see module docstring).
 
     part: OpAmpModel or a name in PARTS; nic_port: "ocs" (port at the inverting input, open-circuit stable) or
-    "scs"; nic_ratio = R1/R2 and nic_r2 (ohm) set the NIC's feedback divider; diodes: "keep" (near-ideal diodes)
+    "scs"; nic_ratio = R1/R2 (a negative resistor's ``meta["nic_ratio"]`` overrides it for that NIC)
+    and nic_r2 (ohm) set the NIC's feedback divider; diodes: "keep" (near-ideal diodes)
     or "superdiode"; rails (V+, V-) override the part's supply; slew=False drops the slew-rate limiter;
     nic_margin: each NIC realizes (1 - nic_margin) of its negative conductance (robustness against resistor
     tolerances at the price of a realization error); a float for every NIC or a dict with row indices and/or
@@ -76,7 +79,19 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
     every NIC op-amp in its linear range at the array's DC operating point: where R1/R2 = ``nic_ratio`` would
     drive the op-amp's output stage beyond its clamp (rail minus swing, with a 30 mV guard), that NIC gets the
     largest ratio that fits (``meta["realization"]["nic_ratio_lowered"]``); raises RangeError naming the rows
-    when no ratio >= 1e-3 fits (the port voltage itself is too close to a rail)."""
+    when no ratio >= 1e-3 fits (the port voltage itself is too close to a rail).
+
+    nic_comp: a capacitance (F) across every NIC's R2, or ``"auto"`` / ``AutoComp(excess, floor)`` (``ocs``
+    port only): each NIC gets a
+    capacitor C_Z across its set resistor Z, sized from the capacitance C_port at its port (``port_capacitance``:
+    every capacitor on the port net and, through the row diode, on the row net, after the parasitics) as
+    C_Z = (1 + ``nic_comp_excess``) max(C_port, ``nic_comp_floor``) / (R1/R2) (``nic_comp_z``; defaults
+    ``COMP_EXCESS`` and ``COMP_FLOOR``). Why (docs/transient.md, "Fast board"): the NIC's slow pole is
+    s = -h g / ((R1/R2) C_Z - C_port + (1 + r)^2 g / (r w_T)) (h the DC headroom ``nic_headroom``, g its
+    conductance, r = R1/R2, w_T the op-amp's unity-gain frequency), so with (R1/R2) C_Z > C_port the NIC is stable
+    and settles at about s = -h g / (excess C_port), independent of a rheostat Z's setting (C across R2 instead
+    gives s = -h / (R2 C - C_port / g): sized for the smallest g, slow for the others);
+    ``meta["realization"]["nic_comp_z"]`` = {row: C_Z}."""
     if realization not in ("ideal", "opamp"):
         raise InputError(f"realization {realization!r}: use 'ideal' or 'opamp'")
     volts = False                     # the ideal array's DC voltages, computed once when needed
@@ -106,6 +121,31 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
         raise InputError(f"nic_margin = {nic_margin}: must be a finite fraction with |margin| < 1")
     if diodes not in ("keep", "superdiode"):
         raise InputError(f"diodes {diodes!r}: use 'keep' or 'superdiode'")
+    auto_comp = isinstance(nic_comp, (str, AutoComp))
+    if auto_comp:
+        digipot_ratio = None
+        if isinstance(nic_comp, AutoComp):
+            nic_comp_excess = nic_comp.excess if nic_comp_excess is None else nic_comp_excess
+            nic_comp_floor = nic_comp.floor if nic_comp_floor is None else nic_comp_floor
+            digipot_ratio = nic_comp.digipot_ratio
+            if digipot_ratio is not None and not (isinstance(digipot_ratio, (int, float))
+                                                  and np.isfinite(digipot_ratio) and digipot_ratio > 0):
+                raise InputError(f"AutoComp.digipot_ratio = {digipot_ratio!r}: must be a positive R1/R2 or None")
+            nic_comp = "auto"
+        if nic_comp != "auto":
+            raise InputError(f"nic_comp {nic_comp!r}: use a capacitance in F, 'auto' or an AutoComp")
+        if nic_port != "ocs":
+            raise InputError("nic_comp='auto' sizes the compensation of NICs with the port at the inverting input "
+                             "(nic_port='ocs') only")
+        nic_comp_excess = COMP_EXCESS if nic_comp_excess is None else nic_comp_excess
+        nic_comp_floor = COMP_FLOOR if nic_comp_floor is None else nic_comp_floor
+        if not (isinstance(nic_comp_excess, (int, float)) and np.isfinite(nic_comp_excess) and nic_comp_excess > -1):
+            raise InputError(f"nic_comp_excess = {nic_comp_excess!r}: must be a finite fraction > -1 (> 0 for a "
+                             "stable design; <= 0 only to test the margin)")
+        if not (isinstance(nic_comp_floor, (int, float)) and np.isfinite(nic_comp_floor) and nic_comp_floor >= 0):
+            raise InputError(f"nic_comp_floor = {nic_comp_floor!r} F: must be a finite capacitance >= 0")
+    elif not (isinstance(nic_comp, (int, float)) and np.isfinite(nic_comp) and nic_comp >= 0):
+        raise InputError(f"nic_comp = {nic_comp!r}: must be a capacitance >= 0 F or 'auto'")
     out = copy_netlist(netlist)
     if realization == "opamp":
         model = opamp_model(part)
@@ -122,7 +162,7 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
             volts = _dc_voltages(netlist)
         elif not nic_exact:
             volts = None
-        lowered, unfit = {}, []
+        lowered, unfit, nics = {}, [], {}
         for c in base.components:
             if c.role == "negres" and c.kind == "G":
                 a, b, ca, cb = c.nodes
@@ -134,18 +174,21 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
                 else:
                     mg = nic_margin
                 g_target = -c.value * (1.0 - mg)
-                ratio, g_set = nic_ratio, g_target
+                ratio0 = _nic_ratio_of(c, nic_ratio)
+                ratio, g_set = ratio0, g_target
                 if nic_exact:
                     if volts is not None:
-                        ratio = _fit_ratio(model, volts.get(a, 0.0), volts.get(b, 0.0), g_target, nic_ratio, nic_r2)
+                        ratio = _fit_ratio(model, volts.get(a, 0.0), volts.get(b, 0.0), g_target, ratio0, nic_r2)
                         if ratio is None:
                             unfit.append((row, c.name, volts.get(a, 0.0), volts.get(b, 0.0), g_target, nic_r2))
                             continue
-                        if ratio < nic_ratio:
+                        if ratio < ratio0:
                             lowered[row] = ratio
                     g_set = _compensate(g_target, ratio, nic_r2, model, nic_port)
-                mb.nic(f"n{row}", a, b, g_set, port=nic_port, ratio=ratio,
-                       r2=nic_r2, c_comp=nic_comp, row=row, g_target=g_target)
+                built = mb.nic(f"n{row}", a, b, g_set, port=nic_port, ratio=ratio,
+                               r2=nic_r2, c_comp=0.0 if auto_comp else nic_comp, row=row, g_target=g_target)
+                nics[row] = (a, built["out"], ratio if not (auto_comp and digipot_ratio and c.meta.get("digipot"))
+                             else float(digipot_ratio))
             elif c.role == "diode" and c.kind == "D" and diodes == "superdiode":
                 row = c.meta.get("row", len(out.components))
                 mb.superdiode(f"sd{row}", c.nodes[0], c.nodes[1], gm_pass=superdiode_gm, row=row)
@@ -156,6 +199,8 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
         out.meta["realization"] = {"type": "opamp", "part": model.part, "source": model.source,
                                    "nic_port": nic_port, "nic_ratio": nic_ratio, "nic_r2": nic_r2,
                                    "nic_comp": nic_comp,
+                                   **({"nic_comp_excess": float(nic_comp_excess),
+                                       "nic_comp_floor": float(nic_comp_floor)} if auto_comp else {}),
                                    "nic_margin": dict(nic_margin) if isinstance(nic_margin, dict) else nic_margin,
                                    "diodes": diodes, "rails": [model.v_pos, model.v_neg],
                                    "slew_rate": model.sr, "gbw": model.gbw, "a0": model.a0,
@@ -167,7 +212,70 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
         out.meta["realization"] = {"type": "ideal"}
     if parasitics is not None:
         out = add_parasitics(out, parasitics)
+    if realization == "opamp" and auto_comp:
+        _add_z_compensation(out, base, nics, nic_comp_excess, nic_comp_floor)
     return out
+
+
+COMP_EXCESS = 0.75      # nic_comp="auto": (R1/R2) C_Z = (1 + COMP_EXCESS) C_port (see docs/transient.md, Fast board)
+COMP_FLOOR = 2e-12      # F: smallest port capacitance assumed by nic_comp="auto" (op-amp input + pad)
+
+
+@dataclass(frozen=True)
+class AutoComp:
+    """``nic_comp`` value: per-NIC compensation across the set resistor (see :func:`realize`), sized as
+    (R1/R2) C_Z = (1 + ``excess``) max(C_port, ``floor``) (``floor`` in F). ``"auto"`` is AutoComp(). The NIC
+    stays stable while its real port capacitance is below (1 + excess) x the one it was sized for; excess <= 0
+    (under-compensated) is accepted only to test that margin. ``digipot_ratio``: R1/R2 that the NICs set by a
+    rheostat (negative resistors with ``meta["digipot"]``) will have when the array changes R1 after the
+    realization (the board: ``BoardConfig.nic_ratio_dyn``); None = the ratio realized here."""
+
+    excess: float = COMP_EXCESS
+    floor: float = COMP_FLOOR
+    digipot_ratio: float | None = None
+
+
+def port_capacitance(nl: Netlist, port: str, through: tuple = ()) -> float:
+    """Capacitance (F) at net ``port`` of ``nl``: every capacitor with a terminal on ``port`` or on one of the nets
+    ``through`` (nets a conducting switch joins to it, e.g. the row net behind a row diode), counted in full
+    whatever its other terminal (a coupling capacitor to a quiet net is a capacitor to AC ground). Elements of
+    role "nic" (the NICs' own compensation) are not counted."""
+    nets = {port, *through} - {GROUND}
+    tot = 0.0
+    for c in nl.components:
+        if c.kind != "C" or c.role == "nic":
+            continue
+        a, b = c.nodes[0], c.nodes[1]
+        if (a in nets) != (b in nets):
+            tot += float(c.value)
+    return tot
+
+
+def _add_z_compensation(out: Netlist, base: Netlist, nics: dict, excess: float, floor: float) -> None:
+    """nic_comp="auto": add C_Z across each NIC's set resistor (``CN<row>_Z``, role "nic")."""
+    partner = {}
+    for c in base.components:
+        if c.role == "diode" and c.kind == "D":
+            a, k = c.nodes[0], c.nodes[1]
+            partner.setdefault(a, []).append(k)
+            partner.setdefault(k, []).append(a)
+    sizes = {}
+    for row, (port, o, ratio) in nics.items():
+        cp = port_capacitance(out, port, tuple(partner.get(port, ())))
+        cz = (1.0 + excess) * max(cp, floor) / ratio
+        sizes[row] = cz
+        out.add(Component("C", f"CN{row}_Z", (port, o), cz, role="nic",
+                          meta={"nic": f"n{row}", "row": row, "port_capacitance": cp}))
+    out.meta["realization"]["nic_comp_z"] = sizes
+
+
+def _nic_ratio_of(c: Component, default: float) -> float:
+    """R1/R2 of the NIC realizing negative resistor ``c``: ``c.meta["nic_ratio"]`` when the array fixes it for
+    that row (e.g. a rheostat set resistor that needs a larger Z), else ``default``."""
+    r = c.meta.get("nic_ratio", default)
+    if not (isinstance(r, (int, float)) and np.isfinite(r) and r > 0):
+        raise NetlistError(f"{c.name}: meta nic_ratio = {r!r} must be a positive number (R1/R2)")
+    return float(r)
 
 
 def nic_headroom(netlist: Netlist) -> dict:
@@ -494,12 +602,24 @@ def qp_step(old: Netlist, new: Netlist, t_step: float = 0.0, t_rise: float = 1e-
     return input_step(old, vals, t_step, t_rise)
 
 
-#: Reference op-amp realization defaults used by the CLI for QP inputs (see docs/transient.md): OPA2365 NICs with
-#: the port at the inverting input, R1/R2 = 0.1 (R2 = 10 kohm), a 1 nF compensation capacitor across R2, every NIC
-#: with less than 5 % DC headroom strengthened to 5 % (``nic_margin="auto"``: for the MAV array only the row-15
-#: NIC, by 4.6 %, which keeps 1 %-resistor variants stable), and the parasitic capacitances assumed for a compact
-#: two-layer board (F). Pass ``nic_margin=REFERENCE["nic_margin"]`` (and ``nic_min_headroom``) to ``realize``.
-REFERENCE = {"part": "OPA2365", "nic_port": "ocs", "nic_ratio": 0.1, "nic_r2": 10e3, "nic_comp": 1e-9,
-             "nic_margin": "auto", "nic_min_headroom": 0.05,
-             "c_variable": 5e-12, "c_row": 5e-12, "c_nic": 2e-12, "stop": 2e-3}
+#: Reference op-amp realization defaults used by the CLI for QP inputs and by the board (see docs/transient.md,
+#: "Reference design" and "Fast board"): ADA4807 NICs with the port at the inverting input, R1/R2 = 0.1
+#: (R2 = 10 kohm), compensation "auto" (each NIC gets C_Z across its set resistor with (R1/R2) C_Z = 1.75 x its
+#: port capacitance, ``nic_comp_excess`` = COMP_EXCESS; the previous design had 1 nF across R2 and settled 60-100x
+#: slower), every NIC with less than 5 % DC headroom strengthened to 5 % (``nic_margin="auto"``: for the MAV array
+#: only the row-15 NIC, by 4.6 %, within the accuracy budget ``nic_margin_tol``), the parasitic capacitances
+#: assumed for a compact two-layer board (F), and the board's fixed rows (``"board"``: box-row stars x1/3 =
+#: 10 kohm, mirror-row stars x2 = 40 kohm, mirror NICs without margin; ``circuitqp.board.design.board_config``).
+#: Pass ``nic_comp=REFERENCE["nic_comp"]``, ``nic_margin=REFERENCE["nic_margin"]`` (and ``nic_min_headroom``) to
+#: ``realize``. The design search that chose it: ``circuitqp.board.design.search_design``.
+REFERENCE = {"part": "ADA4807", "nic_port": "ocs", "nic_ratio": 0.1, "nic_r2": 10e3, "nic_comp": "auto",
+             "nic_comp_excess": COMP_EXCESS, "nic_margin": "auto", "nic_min_headroom": 0.05,
+             "c_variable": 5e-12, "c_row": 5e-12, "c_nic": 2e-12, "stop": 2e-3,
+             "board": {"box_scale": 1 / 3, "mirror_scale": 2.0, "nic_margin_mirror": 0.0}}
 
+#: The previous reference (until 2026-12-18): OPA2365, 1 nF across every NIC's R2; the board's mirror NICs 5 %
+#: stronger. Kept for comparisons (``tools/board_settling.py --design previous``).
+PREVIOUS_REFERENCE = {"part": "OPA2365", "nic_port": "ocs", "nic_ratio": 0.1, "nic_r2": 10e3, "nic_comp": 1e-9,
+                      "nic_margin": "auto", "nic_min_headroom": 0.05,
+                      "c_variable": 5e-12, "c_row": 5e-12, "c_nic": 2e-12, "stop": 2e-3,
+                      "board": {"box_scale": 1.0, "mirror_scale": 1.0, "nic_margin_mirror": -0.05}}

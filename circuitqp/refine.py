@@ -23,6 +23,19 @@ conductances never change between rounds (checked every round, ``RefineRound.con
 each round is an inexact proximal-point step from x_k (the linear term uses the true H, the circuit H + rho I).
 Theory and measured rates: docs/refinement.md.
 
+Krylov combination (default ``accelerate="anderson"``): on one diode state the board is a fixed linear map M, so
+the MCU keeps the pairs (u_j, z_j = M F(u_j)) of the rounds (round 0 = the pair (0, u_0)) and takes
+``u_{k+1} = sum_j alpha_j (u_j + z_j)`` with alpha minimizing |W sum alpha_j z_j| (sum alpha_j = 1): Anderson
+type II = GMRES on M K, exact after |S| + 1 board answers because the board's error has rank <= |S| (only the
+working set's row inputs pass through the analog part). Reusable per-round primitive for any linear(ized) QP
+backend: ``_anderson(hist, n, weights, extra) -> (u_next, z_predicted)`` with ``hist`` = [(u_j (N,), z_j (N,))]
+(first n entries primal, rest multipliers weighted by ``weights``), ``extra`` = known (du, dz) pairs.
+
+Speed: the ideal engine assembles the board's DC port system once (:meth:`FixedCircuit._port_system`) and solves
+every round with one cached LU per diode state, pivoting from the last state on the same matrix when it changes
+(the full :func:`circuitqp.sim.dc.solve_dc` only when that fails). Badly scaled variables: ``scale_variables="auto"``
+re-synthesizes with x = d * y (:func:`column_scaling`) when the unscaled array is out of the resistor range.
+
 Modelled analog time of a round (:class:`PartTimings`): DAC frames for every row source that changes + the DAC's
 output settling + the array's settling window + one ADC conversion per read channel (variable nodes z_j, zn_j and
 each constraint row's tail node). Sources of the figures: :class:`PartTimings`.
@@ -170,7 +183,8 @@ class FixedCircuit:
                 nl.add(Component("V", f"VIN{i}", (node, GROUND), 0.0, role="rowsrc", meta={"row": i}))
                 src[i] = f"VIN{i}"
         self.src = [src[int(i)] for i in self.rows]
-        self.tail = [(f"m{i}" if self.kind[i] == INEQ else f"c{i}") for i in self.rows]
+        self.roles = design.array.roles()           # declared names of the array's rows (no names rebuilt)
+        self.tail = [self.roles.tail[int(i)] for i in self.rows]
         self.nominal = nl
         self.board_specs = V.parse_variations(board or [])
         rng = np.random.default_rng(board_seed)
@@ -178,6 +192,7 @@ class FixedCircuit:
         self.signature = _conductance_signature(self.board)
         self.v_design = np.array([self.board[nm].value for nm in self.src], dtype=float)
         self._on = design.dc_on
+        self.fallback_solves = 0        # ideal engine: solves that needed the full piecewise-linear search
         self._self_check()
 
     # ------------------------------------------------------------------ maps
@@ -210,6 +225,15 @@ class FixedCircuit:
                 self._schur[i] = max(float(a @ self._lu.solve(a)), 1e-300)
             out[k] = self._schur[i]
         return out
+
+    def lam_weights(self) -> np.ndarray:
+        """|H_c^-1 A_i'|_2 per one-sided row (m,): the size of the x displacement a unit multiplier error on row i
+        causes (the Krylov combiner's weight of the multiplier part; digital, one LU solve per row)."""
+        if not hasattr(self, "_lamw"):
+            At = self.A.T.tocsc()
+            self._lamw = np.array([np.linalg.norm(self._lu.solve(At[:, i].toarray().reshape(-1)))
+                                   for i in range(self.m)], float)
+        return self._lamw
 
     def multipliers(self, pi: np.ndarray) -> np.ndarray:
         """Row multipliers (m,) in the QP's units from the rows' normalized currents pi_i = v_in,i - V(tail_i) (V):
@@ -247,6 +271,83 @@ class FixedCircuit:
             raise SimulationError(f"refine: the input map disagrees with the design at row {int(self.rows[k])} "
                                   f"({v[k]:.6g} V vs {target[k]:.6g} V)")
 
+    # ------------------------------------------------------------------ the board's fixed linear network
+    def _port_system(self):
+        """The board's DC port form, assembled ONCE (its conductances never change): Y x = u + B i with
+        u = u0 + U v affine in the row-source voltages v (checked against a second assembly)."""
+        if getattr(self, "_ps", False) is False:
+            self._ps = None
+            try:
+                from circuitqp.sim.mna import PortSystem
+                vals = [self.board[nm].value for nm in self.src]
+                for nm in self.src:
+                    self.board[nm].value = 0.0
+                m0 = PortSystem.from_netlist(self.board)
+                for nm, val in zip(self.src, vals):
+                    self.board[nm].value = val
+                m1 = PortSystem.from_netlist(self.board)
+                cols = [m0.bidx[nm] for nm in self.src]
+                u_pred = m0.u.copy()
+                u_pred[cols] += np.asarray(vals, float)
+                same = (m0.nodes == m1.nodes and (abs(m0.Y - m1.Y)).max() == 0 and (abs(m0.B - m1.B)).max() == 0
+                        and np.allclose(u_pred, m1.u, rtol=0, atol=1e-15 * max(1.0, float(np.abs(m1.u).max()))))
+                if same:
+                    self._ps = (m0, np.array(cols, int), {})
+            except Exception:   # noqa: BLE001 - the fast path is an optimization; solve_dc stays the reference
+                self._ps = None
+        return self._ps
+
+    def _fixed_state_solve(self, v: np.ndarray):
+        """Exact DC of the board at row sources ``v`` with the last diode states, when they are consistent
+        (on: i >= 0, off: v <= 0, to 1e-7 of the scales, as circuitqp.sim.dc checks): one triangular solve with a
+        cached LU per diode state (the board's matrix is fixed; only the DAC values change). None when the states
+        are not consistent (the caller runs the full piecewise-linear solve)."""
+        ps = self._port_system() if self._on is not None else None
+        if ps is None:
+            return None
+        m, cols, lus = ps
+        on = np.array([bool(self._on.get(d.name, False)) for d in m.diodes], bool)
+        key = np.packbits(on).tobytes()
+        if key not in lus:
+            k_on = np.flatnonzero(on)
+            Bon = m.B[:, k_on]
+            K = sp.bmat([[m.Y, -Bon], [Bon.T, None]], format="csc") if k_on.size else m.Y.tocsc()
+            try:
+                lus[key] = (m.factor(K), k_on)
+            except Exception:   # noqa: BLE001 - singular state: let the full solve decide
+                return None
+            if len(lus) > 16:
+                lus.pop(next(iter(lus)))
+        lu, k_on = lus[key]
+        u = m.u.copy()                  # assembled with every row source at 0 V
+        u[cols] += np.asarray(v, float)
+        rhs = np.concatenate([u, np.zeros(k_on.size)])
+        x = lu.solve(rhs)
+        cur = np.zeros(len(m.diodes))
+        cur[k_on] = x[m.N:m.N + k_on.size]
+        xv = x[:m.N]
+        vd = -(m.B.T @ xv)
+        nn = len(m.nodes)
+        vscale = max(1.0, float(np.abs(xv[:nn]).max(initial=0.0)))
+        iscale = max(1e-12, float(np.abs(cur).max(initial=0.0)))
+        if np.any(vd[~on] > 1e-7 * vscale) or np.any(cur[on] < -1e-7 * iscale):
+            # another state: circuitqp.sim.dc's block principal pivoting from these states on the SAME assembled
+            # system (no re-assembly, no dense Lemke); None -> the caller's full solve
+            import copy
+            from circuitqp.sim.dc import _active_set
+            m2 = copy.copy(m)
+            m2.u = u
+            try:
+                res = _active_set(m2, None, on, 60)
+            except Exception:   # noqa: BLE001 - e.g. a singular start state: the full solve decides
+                res = None
+            if res is None:
+                return None
+            xv, cur, on, _ = res
+            xv = xv[:m.N]
+        volts = {GROUND: 0.0, **{nm: float(xv[i]) for nm, i in m.idx.items()}}
+        return volts, {d.name: bool(on[k]) for k, d in enumerate(m.diodes)}
+
     # ------------------------------------------------------------------ one analog solve
     def solve(self, v: np.ndarray) -> dict:
         """Set the row sources to ``v`` (V, (m,); quantized by the DAC when ``dac_bits``), solve the board with the
@@ -263,9 +364,14 @@ class FixedCircuit:
             raise SimulationError("refine: the board's conductances changed between rounds")
         on = None
         if self.engine == "ideal":
-            from circuitqp.sim.dc import solve_dc
-            op = solve_dc(self.board, check=False, initial_on=self._on)
-            volts, on = op.voltages, op.diode_on
+            fast = self._fixed_state_solve(v)
+            if fast is not None:
+                volts, on = fast
+            else:
+                from circuitqp.sim.dc import solve_dc
+                op = solve_dc(self.board, check=False, initial_on=self._on)
+                volts, on = op.voltages, op.diode_on
+                self.fallback_solves += 1
             self._on = on
         elif self.engine == "native":
             from circuitqp.sim.mna import Circuit
@@ -299,7 +405,8 @@ class FixedCircuit:
         (native, ngspice) a row multiplier above 1e-7 of the largest."""
         on = ~self.row_ineq.copy()
         if res.get("on") is not None:
-            on[self.row_ineq] = [bool(res["on"].get(f"DR{int(i)}", False)) for i in self.rows[self.row_ineq]]
+            on[self.row_ineq] = [bool(res["on"].get(self.roles.diode[int(i)], False))
+                                  for i in self.rows[self.row_ineq]]
         else:
             thr = 1e-7 * max(float(np.abs(lam).max(initial=0.0)), 1e-300)
             on[self.row_ineq] = lam[self.row_ineq] > thr
@@ -414,8 +521,55 @@ def _kkt_figure(cert) -> float:
     return float(max(cert.primal_infeasibility, cert.stationarity, cert.dual_infeasibility, cert.complementarity))
 
 
+def _anderson(hist: list, n: int, lam_weight: float | None, extra=()) -> tuple:
+    """Anderson (type II) step on the refinement fixed point u -> u + M F(u): the pairs (u_j, z_j = M F(u_j)) of
+    one diode state (M linear), alpha = argmin |W sum_j alpha_j z_j|_2 with sum_j alpha_j = 1, and the next
+    iterate sum_j alpha_j (u_j + z_j) (= GMRES on M K for a fixed M, Walker & Ni 2011). W weights the multiplier
+    part by ``lam_weight`` (1 when None)."""
+    u_last, z_last = hist[-1]
+    diffs = [((uj + zj) - (u_last + z_last), zj - z_last) for uj, zj in hist[:-1]] + [(du + dz, dz)
+                                                                                      for du, dz in extra]
+    if not diffs:
+        return u_last + z_last, z_last
+    w = np.ones(z_last.size)
+    w[n:] = 1.0 if lam_weight is None else lam_weight
+    D = np.stack([dz * w for _, dz in diffs], axis=1)
+    gam, *_ = np.linalg.lstsq(D, -z_last * w, rcond=1e-12)
+    out = u_last + z_last
+    zp = z_last.copy()
+    for g_j, (dv, dz) in zip(gam, diffs):
+        out = out + g_j * dv
+        zp = zp + g_j * dz
+    return out, zp
+
+
 def _rel(x, ref) -> float:
     return float(np.abs(x - ref).max(initial=0.0) / max(1.0, float(np.abs(ref).max(initial=0.0))))
+
+
+
+def column_scaling(qp: QP, iters: int = 8) -> np.ndarray:
+    """Variable scaling d (n,) (powers of 2) for x = d * y: each column of [A_ineq; A_eq; H] is divided by the
+    geometric mean of its largest and smallest nonzero magnitude, ``iters`` passes (Ruiz-style, in the log domain).
+    It narrows the per-row coefficient spans the resistor range must hold and lifts tiny solutions; rows are not
+    touched (the array scales rows itself), so multipliers of the rows are unchanged."""
+    M = sp.vstack([qp.A_ineq, qp.A_eq, qp.H]).tocsc()
+    d = np.ones(qp.n)
+    for _ in range(iters):
+        Ms = (M @ sp.diags(d)).tocsc()
+        Ms.data = np.abs(Ms.data)
+        for j in range(qp.n):
+            col = Ms.data[Ms.indptr[j]:Ms.indptr[j + 1]]
+            col = col[col > 0]
+            if col.size:
+                d[j] /= np.sqrt(float(col.max()) * float(col.min()))
+    return 2.0 ** np.round(np.log2(d))
+
+
+def _scaled_qp(qp: QP, d: np.ndarray) -> QP:
+    D = sp.diags(d)
+    return qp.replace(H=(D @ qp.H @ D).tocsr(), f=d * qp.f, A_ineq=(qp.A_ineq @ D).tocsr(),
+                      A_eq=(qp.A_eq @ D).tocsr(), lb=qp.lb / d, ub=qp.ub / d, name=f"{qp.name}_scaled")
 
 
 def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = None, board_seed: int | None = None,
@@ -423,7 +577,98 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
            config=None, hessian: str = "exact", timeout: float = 60.0, dac_bits: int | None = None,
            adc_bits: int | None = None, eps_prior: float = 0.02, margin: float = 10.0, stop_kkt: float = 1e-13,
            max_retries: int = 4, design=None, dual_step: bool = True, guard: float | None = None,
-           stop_when=None) -> RefineResult:
+           stop_when=None, accelerate: str = "anderson", window: int = 50, drop_negative: bool = True,
+           lam_weight: float | None = None, scale_variables: str = "auto",
+           reject_growth: float = 10.0) -> RefineResult:
+    """Solve ``qp`` on a fixed analog array with ``rounds`` refinement rounds after the one-shot round 0.
+
+    engine: "ideal" (exact piecewise-linear DC of the board: circuitqp.sim.dc, with the board's fixed matrix
+    assembled once and one cached LU per diode state), "native" (the native engine's DC operating point,
+    circuitqp.sim.transient), "ngspice" (``.op`` in the killable worker, ``timeout`` s).
+    rho: proximal weight; None = 0 for a positive definite H, :func:`choose_rho` for a singular one; a number
+    forces it. board: variation specs (circuitqp.board.variations), or None with ``tolerance`` % > 0 (or a
+    ``board_seed``) for :func:`board_variations`; the parts are drawn once with ``board_seed`` (default 0).
+    reference: "daqp"/"qpoases" for rel_error (casadi; None skips it). dac_bits/adc_bits: quantize row sources
+    and readings over +-v_rail. Signed multiplier corrections: the active rows get a dual margin
+    beta = margin * eps * |last multiplier change|_inf (eps: the board's measured contraction, ``eps_prior``
+    until measured) and the margin's own response (solve B, once per active set) is subtracted by superposition
+    (docs/refinement.md); ``drop_negative``: a round whose signed multipliers on its working set are negative
+    re-solves without those rows (held off at the rail); ``dual_step``: a fallback round's dual Newton step for
+    rows pulled off; ``guard`` (V): smallest reverse voltage of a non-conducting row (default 1e-4 for ngspice,
+    else 0). ``accelerate``: "anderson" (default) combines the stored rounds of one diode state by a tiny
+    least-squares (Anderson type II = GMRES on the board's fixed linear map, :func:`_anderson`; ``window`` pairs,
+    multiplier part weighted by ``lam_weight`` (default |H_c^-1 A_i'|)), "none" = the stationary correction
+    x + d / sigma. ``scale_variables``: "auto" re-synthesizes with the variable scaling of :func:`column_scaling`
+    (x = d * y; the QP's objective and rows are unchanged, bounds scaled) when the unscaled array is out of the
+    resistor range, "always", or "none"; the rounds are reported for the original x. ``reject_growth``: a round
+    whose KKT figure exceeds max(reject_growth x the previous one, 1e-9) is not taken (mode "rejected", iterate
+    unchanged, time charged; 0 disables). stop_kkt: stop once the
+    KKT figure is below it; ``stop_when(round) -> bool``: another stop test. ``design``: reuse a synthesized
+    design of H + rho I. Raises RefineError / the InputError family for bad input, SimulationError when the
+    board has no operating point for the design's own inputs."""
+    kw = dict(engine=engine, rounds=rounds, rho=rho, board_seed=board_seed, tolerance=tolerance, board=board,
+              reference=reference, timings=timings, config=config, hessian=hessian, timeout=timeout,
+              dac_bits=dac_bits, adc_bits=adc_bits, eps_prior=eps_prior, margin=margin, stop_kkt=stop_kkt,
+              max_retries=max_retries, design=design, dual_step=dual_step, guard=guard, stop_when=stop_when,
+              accelerate=accelerate, window=window, drop_negative=drop_negative, lam_weight=lam_weight,
+              reject_growth=reject_growth)
+    if scale_variables not in ("auto", "always", "none"):
+        raise RefineError(f"scale_variables {scale_variables!r}: use 'auto', 'always' or 'none'")
+    if accelerate not in ("anderson", "none"):
+        raise RefineError(f"accelerate {accelerate!r}: use 'anderson' or 'none'")
+    if not (isinstance(reject_growth, (int, float)) and (reject_growth == 0 or reject_growth >= 1)):
+        raise RefineError(f"reject_growth {reject_growth!r}: must be 0 (off) or a factor >= 1")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+        raise RefineError(f"window {window!r}: must be an integer >= 1")
+    if scale_variables == "none" or design is not None or not isinstance(qp, QP):
+        return _refine(qp, **kw)
+    if scale_variables == "auto":
+        try:
+            return _refine(qp, **kw)
+        except RangeError as exc:
+            why = str(exc)
+    else:
+        why = "asked for"
+    d = column_scaling(qp)
+    res = _refine(_scaled_qp(qp, d), **kw)
+    return _unscale(qp, res, d, reference, why)
+
+
+def _unscale(qp: QP, res: RefineResult, d: np.ndarray, reference, why: str) -> RefineResult:
+    """Map a run on the scaled QP (x = d * y) back to ``qp``: x, bound multipliers (/ d), certificates, errors."""
+    from circuitqp.certificate import certify
+    ref = None
+    if reference:
+        from circuitqp.reference import solve_reference
+        ref = solve_reference(qp, reference)
+    for rr in res.rounds:
+        rr.x = d * rr.x
+        mult = dict(rr.multipliers)
+        mult["lb"] = np.asarray(mult["lb"]) / d
+        mult["ub"] = np.asarray(mult["ub"]) / d
+        rr.multipliers = mult
+        rr.certificate = certify(qp, rr.x, mult["ineq"], mult["eq"], mult["lb"], mult["ub"],
+                                 reference_x=None if ref is None else ref.x, tol=1e-6,
+                                 duals_source="circuit (refined, variable-scaled)")
+        rr.kkt = _kkt_figure(rr.certificate)
+        if ref is not None:
+            rr.rel_error = _rel(rr.x, ref.x)
+            rr.obj_error = float(abs(qp.objective(rr.x) - ref.objective) / max(1.0, abs(ref.objective)))
+    res.x = res.rounds[-1].x.copy()
+    res.rho_rule = (f"variables scaled x = d * y (d in [{d.min():.3g}, {d.max():.3g}], circuitqp.refine."
+                    f"column_scaling) because the unscaled array failed: {why[:120]}; " + res.rho_rule)
+    if ref is not None:
+        res.reference = {"solver": ref.solver, "objective": float(ref.objective)}
+    return res
+
+def _refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = None, board_seed: int | None = None,
+           tolerance: float = 0.0, board=None, reference: str | None = "daqp", timings: PartTimings | None = None,
+           config=None, hessian: str = "exact", timeout: float = 60.0, dac_bits: int | None = None,
+           adc_bits: int | None = None, eps_prior: float = 0.02, margin: float = 10.0, stop_kkt: float = 1e-13,
+           max_retries: int = 4, design=None, dual_step: bool = True, guard: float | None = None,
+           stop_when=None, accelerate: str = "anderson", window: int = 50, drop_negative: bool = True,
+           lam_weight: float | None = None, scale_variables: str = "none",
+           reject_growth: float = 10.0) -> RefineResult:
     """Solve ``qp`` on a fixed analog array with ``rounds`` refinement rounds after the one-shot round 0.
 
     engine: "ideal" (exact piecewise-linear DC of the board, circuitqp.sim.dc), "native" (the native engine's DC
@@ -563,13 +808,53 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
     record(0, x, lam, 1.0, 0, t0, active)
     eps = float(eps_prior)
     ineq = fc.row_ineq
+    # Krylov (Anderson) history on one diode state: pairs (u_j, z_j) with u = (x, lam) the iterate a round started
+    # from and z = the board's correction; round 0 is the pair (0, u_0) (the one-shot answer is the board's map
+    # applied to the residual of u = 0)
+    hist_key = np.packbits(ineq & on & (lam > 0)).tobytes()
+    hist = [(np.zeros(fc.n + fc.m), np.concatenate([x, lam]))] if accelerate == "anderson" else []
+    lam_w = lam_weight
+    if accelerate == "anderson" and lam_weight is None:
+        lam_w = fc.lam_weights()
+    extra = []
     dl_prev = float(np.abs(lam[ineq]).max(initial=0.0))      # size of the last multiplier change (|lam_0 - 0|)
     cache = {}                                                # active set -> margin response per unit (d, nu)
+    # node-voltage prediction for the next round's sigma: round 0's answer is the board's map of u = 0's residual
+    z0 = float(np.abs(np.concatenate([x, lam])).max(initial=0.0))
+    tail_per_lam = fc.s * fc.kappa / fc.alpha[fc.rows]          # V of a row's tail per unit multiplier
+    scale_info = {"v_corr": vmax, "z_last": z0, "z_pred": z0, "z_next": eps_prior * z0} if z0 > 0 else {}
+
+    def measure_b(act, sigma, beta, uB, uxB, tsum):
+        """Solve B (the margin alone) for active set ``act``: cache its response per unit sigma * beta."""
+        key = np.packbits(act).tobytes()
+        if key in cache:
+            return True
+        vB = sigma * uB
+        vB = np.where(ineq & ~act, target, vB)   # off rows: held off at the rail (their input cancels in A - B)
+        cB = 1.0
+        for _ in range(2):      # B is positively homogeneous: an over-range B is re-measured smaller
+            add_time(tsum, timings.round_time(fc.m, n_adc))
+            try:
+                resB = fc.solve(cB * vB)
+                dB, nuB, vmaxB = fc.read(resB, cB * sigma * uxB)
+                onB = fc.states(resB, nuB)
+            except (InfeasibleError, SimulationError):
+                onB, vmaxB = None, np.inf
+                break
+            if vmaxB <= rail:
+                break
+            cB *= target / vmaxB
+        if onB is not None and np.array_equal(onB[ineq], act[ineq]) and vmaxB <= rail:
+            unit = 1.0 / (cB * sigma * beta)
+            cache[key] = (dB * unit, nuB * unit, {nm: val * unit for nm, val in resB["volts"].items()})
+            return True
+        return False
     stopped = ""
     for k in range(1, rounds + 1):
         if (stop_kkt and out[-1].kkt <= stop_kkt) or (stop_when is not None and stop_when(out[-1])):
             break
         lam_prev = lam.copy()
+        x_prev, on_prev = x.copy(), on.copy()
         act = ineq & on & (lam > 0)      # rows conducting in the last round
         lam_use = lam.copy()
         g0 = H @ x + f
@@ -578,6 +863,8 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
         retries = 0
         sigma = None
         beta = margin * eps * dl_prev
+        dropped = np.zeros(fc.m, bool)     # rows this round dropped for a negative multiplier
+        widened = None                     # (act, on, lam_use) before this round widened its margin
         while True:
             if not act.any():
                 beta = 0.0
@@ -585,12 +872,23 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
             gB = -(A[np.flatnonzero(act)].T @ np.full(int(act.sum()), beta)) if beta > 0 else np.zeros(fc.n)
             u, ux0 = fc.inputs(g + gB, r)                      # physical solve A at sigma = 1
             uB, uxB = fc.inputs(gB, np.where(act | ~ineq, 0.0, r))   # the margin alone (solve B) at sigma = 1
-            clampable = ineq & ~act & (u > 0)
+            clampable = (ineq & ~act & (u > 0)) | dropped
             if sigma is None:
                 umax = float(np.abs(u[~clampable]).max(initial=0.0))
                 sigma = min(target / max(umax * max(ratio, 1.0), 1e-300), 1e300)
+                if scale_info.get("v_corr") is not None and scale_info.get("z_next"):
+                    # predicted node voltages per unit sigma: the correction (its size from the Krylov
+                    # prediction and the measured contraction) plus the margin's own response
+                    key_now = np.packbits(act).tobytes()
+                    vm1 = cache[key_now][2] if key_now in cache else None
+                    v_margin = (max(abs(val) for val in vm1.values()) if vm1 is not None
+                                else float(tail_per_lam[act].max(initial=0.0)))
+                    pred = (scale_info["v_corr"] * scale_info["z_next"] / scale_info["z_last"]
+                            + v_margin * beta)
+                    if pred > 0:
+                        sigma = min(target / (1.25 * pred), 1e300)
             v = sigma * u
-            clamp = clampable & (v > target)
+            clamp = (clampable & (v > target)) | dropped    # rows dropped this round are held off at the rail
             v = np.where(clamp, target, v)
             if guard > 0:   # SPICE: a non-conducting row keeps a reverse voltage of at least ``guard`` (V)
                 v = np.where(clampable & ~clamp, np.maximum(v, guard), v)
@@ -604,6 +902,17 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
             except (InfeasibleError, SimulationError) as exc:
                 # the rows tightened at the rail cut off the correction (no operating point inside the rails), or
                 # SPICE did not converge: the same correction at a smaller scale
+                if widened is not None and widened is not False and retries < max_retries:
+                    # the widened margin has no operating point: take the board's own verdict instead (the rows
+                    # that left leave with multiplier 0)
+                    act0, on0, lam0 = widened
+                    widened = False
+                    beta /= 10.0
+                    lam_use = lam0
+                    lam_use[act0 & ~on0] = 0.0
+                    act = ineq & on0
+                    retries += 1
+                    continue
                 if retries >= max_retries:
                     stopped = f"round {k}: no operating point after {retries + 1} solves ({type(exc).__name__})"
                     break
@@ -626,14 +935,29 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
                 # the active set changed: rows that left drop their multiplier, rows that came on join; again
                 retries += 1
                 left = act & ~on_a
-                if np.any(left) and beta < float(lam_use[left].max()):
+                came = ineq & on_a & ~act
+                if np.any(left) and beta < float(lam_use[left].max()) and widened is not False:
                     beta *= 10.0            # the margin was smaller than a multiplier's error: widen it
-                    act = act | (ineq & on_a)
+                    act = act | came
+                    widened = (act.copy(), on_a.copy(), lam_use.copy())
                 else:
                     lam_use[left] = 0.0     # rows that leave even with the full margin: their multiplier is 0
                     act = ineq & on_a
                     beta = beta if beta > 0 else margin * eps * max(dl_prev, float(np.abs(lam_use).max()))
                 continue
+            if (drop_negative and retries < max_retries and beta > 0 and np.array_equal(on_a[ineq], act[ineq])
+                    and measure_b(act, sigma, beta, uB, uxB, tsum)):
+                # active-set-aware round: the board's signed multipliers on the working set say which rows leave
+                # (lam_new < 0, a primal-dual active-set step); re-solve this round without them
+                dB1, nuB1, _ = cache[np.packbits(act).tobytes()]
+                lam_new = lam_use + (nu_s - nuB1 * sigma * beta) / sigma
+                neg = act & (lam_new < 0)
+                if np.any(neg):
+                    retries += 1
+                    dropped |= neg
+                    act = act & ~neg
+                    lam_use[neg] = 0.0
+                    continue
             break
         if stopped:
             break
@@ -641,38 +965,52 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
         if beta > 0 and np.array_equal(on_a[ineq], act[ineq]):
             # superposition: the same diode states in A and B, so A - B is the board's answer to the residual
             key = np.packbits(act).tobytes()
-            if key not in cache:
-                vB = sigma * uB
-                vB = np.where(ineq & ~act & (vB > target), target, vB)   # off rows: kept off, clamped as in A
-                cB = 1.0
-                for _ in range(2):      # B is positively homogeneous: an over-range B is re-measured smaller
-                    add_time(tsum, timings.round_time(fc.m, n_adc))
-                    try:
-                        resB = fc.solve(cB * vB)
-                        dB, nuB, vmaxB = fc.read(resB, cB * sigma * uxB)
-                        onB = fc.states(resB, nuB)
-                    except (InfeasibleError, SimulationError):
-                        onB, vmaxB = None, np.inf
-                        break
-                    if vmaxB <= rail:
-                        break
-                    cB *= target / vmaxB
-                dB, nuB = (dB / cB, nuB / cB) if onB is not None else (None, None)
-                if onB is not None and np.array_equal(onB[ineq], act[ineq]) and vmaxB <= rail:
-                    cache[key] = (dB / (sigma * beta), nuB / (sigma * beta))
-            if key in cache:
-                dB1, nuB1 = cache[key]
+            if measure_b(act, sigma, beta, uB, uxB, tsum):
+                dB1, nuB1, vB1 = cache[key]
                 d = d - dB1 * sigma * beta
                 nu_s = nu_s - nuB1 * sigma * beta
                 mode = "superposition"
+                # node voltages of the correction alone (A - B) and of the unit margin: the next round's scale
+                vAB = max(abs(val - sigma * beta * vB1.get(nm, 0.0)) for nm, val in res["volts"].items())
+                scale_info.update(v_corr=vAB / sigma, v_margin=max(abs(val) for val in vB1.values()))
         elif beta == 0:
             mode = "plain"
         nu = nu_s / sigma
         nu[clamp] = 0.0
         dx = d / sigma
-        x = x + dx
         if mode in ("superposition", "plain"):
-            lam = lam_use + nu
+            S = act | ~ineq
+            nu = np.where(S, nu, 0.0)
+            key = np.packbits(act).tobytes()
+            u_in = np.concatenate([x, lam_use])
+            z = np.concatenate([dx, nu])
+            if accelerate == "anderson":
+                if key != hist_key:
+                    hist, hist_key, extra = [], key, []
+                hist.append((u_in, z))
+                hist = hist[-(window + 1):]
+                if not extra and key in cache and mode == "superposition":
+                    # solve B is the board's answer to a known residual too: the dual shift du = (0, 1 on the
+                    # active rows) has dz = -M K du = -(dB, nuB) per unit, one more Krylov direction
+                    dB1, nuB1, _ = cache[key]
+                    du = np.concatenate([np.zeros(fc.n), act.astype(float)])
+                    extra = [(du, -np.concatenate([dB1, np.where(S, nuB1, 0.0)]))]
+                unew, zpred = _anderson(hist, fc.n, lam_w, extra)
+            else:
+                unew, zpred = u_in + z, z
+            x = unew[:fc.n].copy()
+            lam = unew[fc.n:].copy()
+            zs = float(np.abs(z).max(initial=0.0))
+            if scale_info.get("z_pred"):
+                scale_info["eps_z"] = float(np.clip(zs / scale_info["z_pred"], 1e-4, 1.0))
+            scale_info.update(z_last=zs, z_pred=float(np.abs(zpred).max(initial=0.0)))
+            scale_info["z_next"] = scale_info.get("eps_z", eps_prior) * scale_info["z_pred"]
+        else:
+            hist, hist_key = [], None
+            x = x + dx
+            scale_info.clear()
+        if mode in ("superposition", "plain"):
+            pass
         else:   # the margin stays in: lam_hat = lam - beta on the active rows
             lam_hat = np.where(act, lam_use - beta, lam_use)
             lam = lam_hat + nu
@@ -690,6 +1028,19 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
             eps = float(np.clip(dl / dl_prev, 1e-9, 0.5))     # the board's measured contraction
         dl_prev = max(dl, 1e-300)
         record(k, x, lam, sigma, retries, tsum, int(np.sum(ineq & (lam > 0))), mode)
+        if reject_growth and out[-1].kkt > max(reject_growth * out[-2].kkt, 1e-9):
+            # the MCU checks the KKT figure of every candidate (digital, exact data): a round that made it more
+            # than ``reject_growth`` x worse (a near-singular operating point read at a tiny scale, an active set
+            # the board could not settle) is not taken; the iterate stays, the round's time is still charged
+            out.pop()
+            x, lam, on = x_prev, lam_prev, on_prev
+            hist, hist_key, extra = [], None, []
+            scale_info.clear()
+            record(k, x, lam, sigma, retries, tsum, int(np.sum(ineq & (lam > 0))), "rejected")
+            if out[-2].mode == "rejected":
+                # the same iterate and history give the same candidate again: stop instead of repeating it
+                stopped = f"round {k}: rejected twice in a row (KKT figure grew > {reject_growth:g}x)"
+                break
     total = float(sum(r.time["total"] for r in out))
     return RefineResult(x=out[-1].x.copy(), rounds=out, rho=rho_v, rho_rule=rule, analog_time_s=total,
                         engine=engine, board=[v.spec() for v in fc.board_specs], reference=refinfo,

@@ -18,6 +18,32 @@ def _pick(a, b):
     return b if a is None else a
 
 
+DEFAULT_STOP = {"opamp": 2e-3, "ideal": 1e-5}   # s: shortest automatic stop per realization (REFERENCE: 2 ms)
+AUTO_STOP_TIME_CONSTANTS = 10.0   # automatic stop: this many time constants of the slowest mode (1 % needs 4.6)
+AUTO_STOP_MAX = 10.0               # s: longest automatic stop
+AUTO_STOP_EXTENSIONS = 2           # reruns with a doubled stop when an automatic-stop run has not settled
+
+
+def settle_stop(nl, default: float, time_constants: float | None = None, cap: float | None = None) -> tuple:
+    """(stop s, slowest mode 1/s or None): ``time_constants`` time constants 1/|Re s| of the slowest mode of
+    ``nl`` at its DC operating point (the settled circuit), at least ``default`` s and at most ``cap`` s; the
+    default when the circuit is unstable, has no dynamic modes or cannot be analyzed. ``time_constants``/``cap``
+    default to AUTO_STOP_TIME_CONSTANTS / AUTO_STOP_MAX."""
+    from circuitqp.sim.stability import analyze_netlist
+    time_constants = AUTO_STOP_TIME_CONSTANTS if time_constants is None else float(time_constants)
+    cap = AUTO_STOP_MAX if cap is None else float(cap)
+    try:
+        verdict = analyze_netlist(nl)
+    except Exception:  # noqa: BLE001 - the stop is advisory: the run itself reports what is wrong
+        return default, None
+    if not verdict.stable or not verdict.modes:
+        return default, None
+    re = float(verdict.modes[0]["re"])
+    if not (re < 0 and np.isfinite(re)):
+        return default, None
+    return float(min(max(default, time_constants / abs(re)), max(cap, default))), re
+
+
 def step_circuit(design, realization: str = "opamp", part: str = "OPA2365", nic_port: str = "ocs",
                  nic_comp: float | None = None, c_variable: float | None = None, c_row: float | None = None,
                  c_nic: float | None = None, step: float | None = None, stop: float | None = None):
@@ -25,7 +51,12 @@ def step_circuit(design, realization: str = "opamp", part: str = "OPA2365", nic_
     ``"opamp"`` NICs with ``part``/``nic_port``/``nic_comp`` F), given parasitic capacitances (F; default: the
     REFERENCE board for the op-amp realization, none for the ideal one) and its row inputs switched on at t = 0
     (a DAC update from rest).
-    Default stop: 2 ms (op-amp) / 10 us (ideal); default step: stop / 1000."""
+
+    Default stop (automatic): ``AUTO_STOP_TIME_CONSTANTS`` = 10 time constants of the slowest mode of the settled
+    circuit (eigen-analysis at its final operating point, :func:`settle_stop`), at least 2 ms (op-amp) / 10 us
+    (ideal) and at most ``AUTO_STOP_MAX`` = 10 s; ``netlist.meta["auto_stop"]`` records it, and :func:`simulate`
+    then reruns with a doubled stop (up to ``AUTO_STOP_EXTENSIONS`` times) while the run is stable but not settled.
+    Default step: stop / 1000."""
     from circuitqp.realize import REFERENCE, Parasitics, input_step, realize
     ref = REFERENCE if realization == "opamp" else {}
     kw = {}
@@ -36,11 +67,18 @@ def step_circuit(design, realization: str = "opamp", part: str = "OPA2365", nic_
     par = Parasitics(c_variable=_pick(c_variable, ref.get("c_variable", 0.0)), c_row=_pick(c_row, ref.get("c_row", 0.0)),
                      c_nic=_pick(c_nic, ref.get("c_nic", 0.0)))
     nl = realize(design.netlist, realization, parasitics=par, **kw)
+    auto = None
+    if stop is None:
+        default = DEFAULT_STOP["ideal" if realization == "ideal" else "opamp"]
+        stop, slowest = settle_stop(nl, default)      # nl has its row inputs at their final values here
+        auto = {"default_s": default, "stop_s": stop, "slowest_mode": slowest,
+                "time_constants": float(AUTO_STOP_TIME_CONSTANTS), "step_given": step is not None}
     srcs = {c.name: c.value for c in nl.by_role("rowsrc")}
     for name in srcs:
         nl[name].value = 0.0
     nl = input_step(nl, srcs, t_rise=1e-9)
-    stop = stop or ref.get("stop", 1e-5 if realization == "ideal" else 2e-3)
+    if auto is not None:
+        nl.meta["auto_stop"] = auto
     step = step or stop / 1000.0
     return nl, step, stop
 
@@ -106,10 +144,31 @@ def simulate(nl, step: float, stop: float, engine: str = "native", method: str =
     """TransientResult of ``nl`` over [0, stop] s on the grid ``step`` s. ``engine="native"`` uses
     :func:`circuitqp.sim.transient.transient` (``method`` auto|exact|bdf); ``"ngspice"`` runs in the killable
     worker with a ``timeout`` s wall-clock limit and gets the native stability verdict. Circuit-input faults
-    (floating node, source loop, no DC path) raise SingularCircuitError before ngspice starts."""
-    from circuitqp.sim.transient import check_tran
+    (floating node, source loop, no DC path) raise SingularCircuitError before ngspice starts. A netlist from
+    :func:`step_circuit` with an automatic stop (``meta["auto_stop"]``) that is stable but not settled is run
+    again over twice the time (step doubled too), at most ``AUTO_STOP_EXTENSIONS`` times
+    (``counters["auto_stop_extended_to_s"]``)."""
     if engine not in ENGINES:
         raise InputError(f"engine {engine!r}: use one of {', '.join(ENGINES)}")
+    auto = (getattr(nl, "meta", None) or {}).get("auto_stop")
+    res = _simulate(nl, step, stop, engine, method, timeout)
+    for _ in range(AUTO_STOP_EXTENSIONS if auto else 0):
+        if not (res.stable and res.settling_time is None):
+            break
+        # an automatic stop (step_circuit) that was too short: run again over twice the time
+        stop *= 2.0
+        if not auto.get("step_given"):
+            step *= 2.0
+        res = _simulate(nl, step, stop, engine, method, timeout)
+        res.counters["auto_stop_extended_to_s"] = stop
+    if auto:
+        res.counters["auto_stop_s"] = auto["stop_s"]
+        res.counters["auto_stop_slowest_mode"] = auto["slowest_mode"]
+    return res
+
+
+def _simulate(nl, step, stop, engine, method, timeout):
+    from circuitqp.sim.transient import check_tran
     if engine == "native":
         from circuitqp.sim.transient import transient
         return transient(nl, step, stop, method=method)

@@ -11,13 +11,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from circuitqp.array import EQ, INEQ, ArrayProblem
-from circuitqp.errors import InputError, RangeError
+from circuitqp.array import ArrayProblem
+from circuitqp.errors import InputError
 from circuitqp.netlist.ir import Netlist, Readout
 from circuitqp.qp import QP
 from circuitqp.reductions import (AffineMap, Chain, ChangeOfVariables, HessianShaping, OneSidedRows, RowScaling,
                                   ShiftLinearTerm, SignSplit)
-from circuitqp.reductions.array_steps import rescale_rows
+from circuitqp.reductions.circuit_steps import RowBalancing, VoltageScaling
 
 
 @dataclass
@@ -118,16 +118,39 @@ class Design:
                 f"{s['volts_per_unit']:.4g} V/unit")
 
 
+def qp_steps(hessian: str = "exact") -> list:
+    """The QP-level steps of the chain: one-sided rows, change of variables, linear shift."""
+    return [OneSidedRows(), ChangeOfVariables(allow_dominant=(hessian == "exact")), ShiftLinearTerm()]
+
+
 def reduce_qp(qp: QP, hessian: str = "exact"):
     """QP-level chain (one-sided rows, change of variables, linear shift): returns (reduced QP, AffineMap x(y))."""
-    chain = Chain([OneSidedRows(), ChangeOfVariables(allow_dominant=(hessian == "exact")), ShiftLinearTerm()])
+    chain = Chain(qp_steps(hessian))
     red, inv = chain.apply(qp)
     return red, Chain.compose(inv)
 
 
+def synthesis_chain(hessian: str = "exact", kappa: float | None = None, d: float | None = None,
+                    config: ArrayConfig | None = None) -> Chain:
+    """The whole reduction chain from a (checked) QP to the array as built: the QP steps, SignSplit, RowScaling,
+    RowBalancing (HessianShaping inside; the exact array DC solver ranks its rounds) and VoltageScaling.
+    ``Chain.apply(qp)`` returns (:class:`circuitqp.reductions.circuit_steps.CircuitArray`, inverse data);
+    ``Chain.compose(inverse data)`` is the readout x = P V(array nodes) + o."""
+    from circuitqp.sim.dc import solve_dc_array
+    config = config or ArrayConfig()
+    shaping = HessianShaping(hessian, kappa=kappa, d=d)
+    return Chain(qp_steps(hessian) + [
+        SignSplit(),
+        RowScaling(config.r_min, config.r_max),
+        RowBalancing(shaping, solve_dc_array, config, iterations=config.balance_iterations),
+        VoltageScaling(config, solve_dc_array),
+    ])
+
+
 def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: float | None = None,
                config: ArrayConfig | None = None, regularize: float = 0.0, check: bool = True) -> Design:
-    """Synthesize the analog array for ``qp``.
+    """Synthesize the analog array for ``qp``: ``synthesis_chain(...).apply(qp)``, the readout its composed
+    inverse, then the netlist of the array.
 
     hessian: "exact" (default; realized Hessian = kappa*H to rounding) or "paper" (eq. 15 with scale ``d``,
     error O(1/d)); kappa: fixed Hessian scale (exact only); regularize: add regularize*I to H explicitly.
@@ -142,58 +165,11 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
         qp.check_feasible()
     elif regularize:
         qp = qp.replace(H=qp.H + regularize * sp.identity(qp.n, format="csr"))
-    red, xmap = reduce_qp(qp, hessian)
-    arr, split_map = SignSplit().apply(red)
-    arr, _ = RowScaling(config.r_min, config.r_max).apply(arr)
-    from circuitqp.sim.dc import solve_dc, solve_dc_array
-    shaping = HessianShaping(hessian, kappa=kappa, d=d)
-    best = None
-    prev_on = None          # diode states of the previous balancing step: warm start of the sparse DC
-    tried_split = False
-    for it in range(config.balance_iterations + 1):
-        try:
-            shaped, _ = shaping.apply(arr)
-        except RangeError:
-            if best is None and it == 0 and not tried_split:
-                tried_split = True
-                arr = _scale_split_rows(arr)
-                shaped, _ = shaping.apply(arr)   # still out of range: the RangeError stands
-            elif best is None:
-                raise
-            else:
-                break   # a balancing step left the resistor range: keep the best design so far
-        # ---- voltage scaling: unit-scale operating point, then rails ---------------------------------------
-        op = solve_dc_array(shaped, initial_on=prev_on)    # = solve_dc(shaped.to_netlist(...)), no netlist built
-        prev_on = op.diode_on
-        vin = shaped.v_in()
-        s, vin_final, clamped = _voltage_scale(shaped, op, vin, config)
-        var = max(abs(op.voltages.get(shaped.node_name(k), 0.0)) for k in range(2 * shaped.n)) * s
-        if best is None or var > best[0] * 1.02:
-            best = (var, shaped, s, vin_final, clamped, op.diode_on,
-                    np.array([op.voltages[f"c{i}"] for i in range(shaped.rows)]))
-        if it == config.balance_iterations or kappa is not None:
-            break
-        # balance: rows whose centre voltage (their multiplier, eq. KKT) dwarfs the variables get larger
-        # conductances (offset ~ current / sum of conductances); inactive rows shrink, lowering kappa
-        offs = _row_offsets(shaped, op, vin)
-        vref = max(var / s, 1e-300)
-        factor = np.where(offs > 0, np.maximum(offs / vref, 1.0) ** 0.7, 0.5)
-        if np.all(offs <= 1.5 * vref):
-            break
-        arr = rescale_rows(arr, factor)
-    var, arr, s, vin_final, clamped, best_on, centre_unit = best
-    zmap = xmap.compose(split_map)          # x from nu (2n node values in problem units)
-    arr.volts_per_unit = s
-    P = sp.csr_matrix(zmap.P) if sp.issparse(zmap.P) else np.asarray(zmap.P)   # sparse: n x 2n, nnz ~ 2n
-    nodes = [arr.node_name(k) for k in range(2 * arr.n)]
-    readout = Readout(nodes, P / s, zmap.o, duals=_dual_readout(qp, arr, s))
-    final_op = None
-    if config.off_guard > 0:
-        vin_guarded = _guard_off_rows(arr, centre_unit * s, vin_final, best_on, config)
-        if vin_guarded is not None:
-            op_g = solve_dc_array(arr, vin_guarded, initial_on=best_on)
-            if best_on is not None and op_g.diode_on == best_on:   # same diode states: the same operating point
-                vin_final, final_op = vin_guarded, op_g
+    chain = synthesis_chain(hessian, kappa, d, config)
+    built, inverse = chain.apply(qp)
+    arr, s, vin_final = built.arr, built.arr.volts_per_unit, built.vin
+    vmap = Chain.compose(inverse)            # x from the 2n array node voltages (V)
+    readout = Readout(arr.roles().variables, vmap.P, vmap.o, duals=_dual_readout(qp, arr, s))
     nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
                         vin_override=vin_final)
     nl.options = dict(config.spice_options)
@@ -202,10 +178,10 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
                            "kappa": f"{arr.kappa:.6g}", "volts_per_unit": f"{s:.6g}"}
     nl.check()
     if config.nodeset:
-        nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1], initial_on=best_on, op=final_op)
+        nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1], initial_on=built.diode_on, op=built.op)
     return Design(qp=qp, netlist=nl, array=arr, readout_map=AffineMap(readout.matrix, readout.offset),
                   method=hessian, hessian_error=arr.hessian_error(), kappa=arr.kappa, volts_per_unit=s,
-                  clamped_rows=clamped, config=config, dc_on=best_on)
+                  clamped_rows=built.clamped, config=config, dc_on=built.diode_on)
 
 
 def _dual_readout(qp: QP, arr: ArrayProblem, s: float) -> dict:
@@ -238,48 +214,6 @@ class Answer:
         return {"x": [float(v) for v in self.x], "duals": {k: [float(v) for v in np.asarray(d)]
                                                             for k, d in self.duals.items()},
                 "certificate": self.certificate.as_dict()}
-
-
-def _scale_split_rows(arr: ArrayProblem) -> ArrayProblem:
-    """A split row adds its conductance sum to its variable's natural Hessian diagonal; scaling it with the target
-    diagonal keeps variables with a small H_pp from forcing a large kappa (and tiny ground resistors elsewhere).
-    Used when the default scaling does not fit the resistor range."""
-    h = np.abs(sp.csr_matrix(arr.Ht).diagonal())
-    factor = np.ones(arr.rows)
-    for i, (kind, j) in enumerate(arr.row_origin):
-        if kind == "split" and h.max() > 0:
-            factor[i] = h[j] / h.max()
-    return rescale_rows(arr, factor)
-
-
-def _guard_off_rows(arr: ArrayProblem, centre: np.ndarray, vin: np.ndarray, on: dict | None, cfg: ArrayConfig):
-    """Raise the inputs (V, shape (rows,)) of inequality rows whose diode does not conduct at the exact operating
-    point but sits within ``cfg.off_guard`` (V) of 0 V (weakly active rows: zero multiplier), so each has a reverse
-    voltage of at least the guard, without passing the rail (with headroom). ``centre``: centre-node voltages (V,
-    (rows,)) of that operating point (a non-conducting ideal diode carries no current, so its cathode sits at the
-    row input and its voltage is centre - input). Returns the new inputs, or None when no row needs it;
-    synthesize() keeps them only if the guarded circuit's exact operating point has the same diode states.
-
-    Loosening a row whose multiplier is zero keeps the KKT conditions at the same point, so the optimum is unchanged
-    exactly (the ideal circuit's x is the same). It matters for SPICE: at a degenerate vertex (more active rows than
-    the rank of the active constraint matrix, e.g. QPCBLEND: 87 active rows, rank 81) diodes at 0 V with zero
-    current leave the multipliers (centre node voltages) undetermined, and ngspice's .op did not converge.
-    The loosened inputs are specific to this QP's optimum (as are rail-clamped inputs): a caller that reuses the
-    circuit with other row inputs should set ``off_guard=0``."""
-    target = cfg.v_rail * (1 - cfg.headroom)
-    out = np.array(vin, dtype=float, copy=True)
-    on = on or {}
-    changed = False
-    for i in range(arr.rows):
-        if arr.kind[i] != INEQ or on.get(f"DR{i}", False):
-            continue
-        need = cfg.off_guard + (centre[i] - out[i])     # diode voltage centre - input <= 0
-        if need > 0:
-            new = min(out[i] + need, max(out[i], target))
-            if new > out[i]:
-                out[i] = new
-                changed = True
-    return out if changed else None
 
 
 def _nodeset(nl: Netlist, diode: dict, initial_on: dict | None = None, op=None) -> dict:
@@ -343,49 +277,3 @@ def _row_source(at: dict, diode, cathode: str):
     if v is None or v.kind != "V" or v.wave is not None or "0" not in v.nodes or far not in v.nodes:
         return None
     return v
-
-
-def _row_offsets(arr: ArrayProblem, op, vin: np.ndarray) -> np.ndarray:
-    """|V_centre - V_in| of rows carrying current (equality rows, conducting inequality rows), unit scale."""
-    out = np.zeros(arr.rows)
-    for i in range(arr.rows):
-        if arr.kind[i] == EQ or op.diode_on.get(f"DR{i}", False):
-            out[i] = abs(op.voltages[f"c{i}"] - vin[i])
-    return out
-
-
-def _voltage_scale(arr: ArrayProblem, op, vin: np.ndarray, cfg: ArrayConfig):
-    """Volts-per-unit s so every node and source stays within the rails (with headroom). Inputs of inequality
-    rows that are inactive at the operating point and would exceed the rail are lowered to the rail (tightening
-    an inactive row keeps the optimum), provided the row stays inactive with a guard band."""
-    V = op.voltages
-    target = cfg.v_rail * (1 - cfg.headroom)
-    inactive = np.array([arr.kind[i] == INEQ and not op.diode_on.get(f"DR{i}", False) for i in range(arr.rows)])
-    centre = np.array([V[f"c{i}"] for i in range(arr.rows)])
-    var = np.array([V.get(arr.node_name(k), 0.0) for k in range(2 * arr.n)])
-    fixed = np.concatenate([np.abs(var), np.abs(centre), np.abs(vin[~inactive])])
-    big = float(fixed.max(initial=0.0))
-    if big <= 1e-12 * float(np.abs(vin).max(initial=0.0)) or big == 0.0:
-        # the operating point is (numerically) zero: scale by the inputs alone
-        big = float(np.abs(vin).max(initial=0.0)) or 1.0
-    s = target / big
-    vin_s = vin * s
-    clamped = []
-    guard = 0.02 * cfg.v_rail
-    for i in np.flatnonzero(inactive & (np.abs(vin_s) > target)):
-        if vin_s[i] > 0 and centre[i] * s < target - guard:
-            vin_s[i] = target
-            clamped.append(int(i))
-        else:   # cannot tighten: the input itself must fit
-            s = min(s, target / abs(vin[i]))
-    if clamped and s != target / big:
-        vin_s = vin * s
-        for i in clamped:
-            vin_s[i] = target
-    vmax_var = float(np.abs(var).max()) * s
-    if vmax_var > 0 and vmax_var < cfg.min_signal:
-        worst = int(np.argmax(np.abs(np.concatenate([centre, vin]))))
-        raise RangeError(f"the solution spans only {vmax_var:.3g} V on the variable nodes (< {cfg.min_signal:g} V) "
-                         f"because {'row ' + str(worst % arr.rows)} needs a voltage range of "
-                         f"{big / float(np.abs(var).max()):.3g} x the solution; widen the rails or rescale the QP")
-    return s, vin_s, clamped

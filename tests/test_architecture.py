@@ -19,10 +19,32 @@ def _lint_imports() -> tuple:
     return r.returncode, r.stdout + r.stderr
 
 
+def _contract_names() -> list:
+    import tomllib
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    return [c["name"] for c in cfg["tool"]["importlinter"]["contracts"]]
+
+
 def test_layers_contract_kept():
+    """Every contract of pyproject.toml is checked and kept: the package layers, the layer order of
+    circuitqp.sim's modules and the no-cycle rule among them (``acyclic_siblings``)."""
     rc, report = _lint_imports()
     assert rc == 0, "import-linter contract broken:\n" + report
-    assert "1 kept, 0 broken" in report, report
+    names = _contract_names()
+    assert {"circuitqp layers point down", "circuitqp.sim modules point down",
+            "no import cycle among circuitqp.sim's modules"} <= set(names)
+    for name in names:
+        assert f"{name} KEPT" in report, report
+    assert f"{len(names)} kept, 0 broken" in report, report
+
+
+def test_sim_keeps_old_import_paths():
+    """The operating point (sim.op) and the PL switching functions (sim.events) moved out of sim.transient to
+    break the transient <-> stability/integrator cycles; the old import path still gives the same objects."""
+    from circuitqp.sim import events, op, transient
+    assert transient.operating_point is op.operating_point
+    for name in ("_event_rows", "_event_tols", "_scales", "_factor"):
+        assert getattr(transient, name) is getattr(events, name)
 
 
 def test_every_package_folder_has_init():
@@ -59,3 +81,30 @@ def test_engines_do_not_test_device_types():
             if ("__name__ ==" in code and "__main__" not in code) or 'hasattr(d, "br")' in code or ".br]" in code:
                 bad.append(f"{f.name}:{ln}: {line.strip()}")
     assert bad == []
+
+
+def test_engines_do_not_switch_on_component_kinds():
+    """No engine module branches on a netlist component's kind letter (``c.kind == "R"``, ``kind in ("V", ...)``):
+    the DC and the transient get their equations from the device stamps of the one MNA kernel (sim/mna.py), and
+    what a kind means comes from the kind table (netlist.ir.KIND)."""
+    import re
+    pat = re.compile(r"""\bkind\s*(==|!=|in)\s*[("']""")
+    bad = []
+    for f in sorted((ROOT / "circuitqp" / "sim").glob("*.py")):
+        for ln, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1):
+            code = line.split("#", 1)[0]
+            if pat.search(code):
+                bad.append(f"{f.name}:{ln}: {line.strip()}")
+    assert bad == []
+
+
+def test_one_mna_kernel():
+    """The ideal DC builds no MNA of its own: sim/dc.py reads no component kind or value and stamps nothing itself,
+    it takes Y, B and u from the kernel's PortSystem; the two descriptor reductions are one function."""
+    src = (ROOT / "circuitqp" / "sim" / "dc.py").read_text(encoding="utf-8")
+    assert "PortSystem.from_netlist" in src
+    for marker in ("c.kind", "c.value", "Stamper", ".stamp(", "self.Y = "):
+        assert marker not in src, marker
+    from circuitqp.sim import mna, reduce
+    assert mna.reduce_descriptor is reduce.reduce_descriptor
+    assert not hasattr(mna, "_eliminate") and not hasattr(mna, "_constraint_rows_dense")

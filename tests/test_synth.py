@@ -123,3 +123,48 @@ def test_kappa_option_and_too_small_kappa():
     assert rel_err(d1.solve_ideal(), solve_reference(qp).x) < 1e-8
     with pytest.raises(RangeError, match="too small"):
         synthesize(qp, kappa=0.5 * kmin, config=cfg)
+
+
+def test_declared_row_roles_name_the_netlist_elements():
+    """ArrayProblem.roles() is where the array's names are made: each row's diode, negative resistor, source and
+    centre in the netlist are the ones the role map declares (found by Component.role + meta["row"], not by name)."""
+    qp = random_qp(np.random.default_rng(11), n=4, p=5, q=1)
+    design = synthesize(qp)
+    arr, nl = design.array, design.netlist
+    vin = {c.meta["row"]: c.value for c in nl.by_role("rowsrc")}
+    roles = arr.roles(np.array([vin.get(i, 0.0) for i in range(arr.rows)]), stars=True)
+    by_row = {}
+    for c in nl.components:
+        if "row" in c.meta:
+            by_row.setdefault((c.role, c.meta["row"]), []).append(c)
+    for i in range(arr.rows):
+        g = by_row[("negres", i)][0]
+        assert g.name == roles.negres[i] and g.nodes[0] == roles.tail[i] and g.nodes[1] == roles.source_node[i]
+        diodes = by_row.get(("diode", i), [])
+        assert [d.name for d in diodes] == ([roles.diode[i]] if roles.diode[i] else [])
+        for d in diodes:
+            assert d.nodes == (roles.centre[i], roles.tail[i])
+        assert [v.name for v in by_row.get(("rowsrc", i), [])] == ([roles.source[i]] if roles.source[i] else [])
+        assert sorted(r.name for r in by_row[("star", i)]) == sorted(roles.stars[i])
+        assert all(r.nodes[0] == roles.centre[i] for r in by_row[("star", i)])
+    assert sum(1 for d in roles.diode if d) == arr.rows - int(np.sum(arr.kind == 0))
+    assert design.netlist.readout.nodes == roles.variables
+    assert roles.row_of()[roles.centre[0]] == 0
+
+
+def test_declared_net_classes_are_the_classes_realize_used_to_parse_from_names():
+    """to_netlist declares every array net's class in meta["net_class"] (read first by realize.net_class); it is
+    exactly what the name patterns (z<j>/zn<j>, c<i>/m<i>, s<i>) gave, so realizations are unchanged."""
+    import re
+
+    from circuitqp.realize import net_class
+    patterns = [("variable", r"^zn?\d+$"), ("row", r"^[cm]\d+$"), ("source", r"^s\d+$")]
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        design = synthesize(random_qp(rng, n=5, p=6, q=2))
+        nl = design.netlist
+        declared = nl.meta["net_class"]
+        for net in nl.nodes():
+            by_name = next((c for c, pat in patterns if re.match(pat, net)), "other")
+            assert declared[net] == by_name == net_class(nl, net)
+        assert set(declared) == set(nl.nodes())

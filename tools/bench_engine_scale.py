@@ -9,10 +9,15 @@ killable worker (``run_transient_isolated``; ngspice's own settings: the deck's 
 TMAX = the output step, default trapezoidal integration; ``--ng-timeout`` wall-clock limit). Each size runs in its own
 child process so that the peak resident memory (ru_maxrss) is per size.
 
-Reported per size: MNA unknowns, nnz(G + C), native wall time (total and the transient alone), ngspice wall time (or
-"timeout"), peak memory, the native readout's distance to the QP optimum at the end, and whether it settled.
-``--json``: last line ``{"sizes", "native_s", "ngspice_s", "growth_exponent"}`` (the exponent of native time vs
-nnz, least squares on log-log over the sizes that finished; ngspice_s null where it did not finish).
+Reported per size: MNA unknowns, nnz(G + C), native transient wall and CPU time (``time.process_time``; the
+machine is shared, so CPU time is the figure to compare), ngspice wall time (or "timeout"), peak memory
+(ru_maxrss of the size's process), the load average, the native readout's distance to the QP optimum at the end,
+and whether it settled. The native run records only the readout nets (``transient(nodes=readout.nodes)``: the
+waveform storage is O(readout nets x points), not O(nets x points) - 3.2 GB at 10,000 variables otherwise).
+``--json``: last line ``{"sizes", "native_s", "native_cpu_s", "ngspice_s", "growth_exponent",
+"growth_exponent_wall"}`` (``growth_exponent``: slope of log native CPU time vs log nnz, least squares over the
+sizes that finished; ``_wall`` the same for wall time; ngspice_s null where it did not finish). ``--ng-max-size``
+skips ngspice above that many variables.
 """
 from __future__ import annotations
 
@@ -54,10 +59,14 @@ def one(n: int, stop: float, points: int, ng_timeout: float, ngspice: bool) -> d
     out["nnz"] = int((ckt.G + ckt.C).nnz)
     out["diodes"] = len(ckt.pl)
     step = stop / points
+    out["load_before"] = os.getloadavg()
     t1 = time.perf_counter()
+    c1 = time.process_time()
     try:
-        res = transient(nl, step, stop, circuit=ckt)
+        res = transient(nl, step, stop, circuit=ckt, nodes=nl.readout.nodes)
         out["native_s"] = time.perf_counter() - t1
+        out["native_cpu_s"] = time.process_time() - c1
+        out["load_after"] = os.getloadavg()
         out["engine"] = res.engine
         out["stable"] = res.stable
         out["settling_time_s"] = res.settling_time
@@ -87,6 +96,7 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=1000, help="output points")
     ap.add_argument("--ng-timeout", type=float, default=300.0, help="ngspice wall-clock limit per size (s)")
     ap.add_argument("--no-ngspice", action="store_true")
+    ap.add_argument("--ng-max-size", type=int, default=None, help="no ngspice run above this many variables")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per size, both engines (s)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
@@ -97,7 +107,8 @@ def main(argv=None) -> int:
     rows = []
     for n in [int(s) for s in a.sizes.split(",") if s.strip()]:
         cmd = [sys.executable, os.path.abspath(__file__), "--one", str(n), "--stop", str(a.stop), "--points",
-               str(a.points), "--ng-timeout", str(a.ng_timeout)] + (["--no-ngspice"] if a.no_ngspice else [])
+               str(a.points), "--ng-timeout", str(a.ng_timeout)] + \
+            (["--no-ngspice"] if a.no_ngspice or (a.ng_max_size is not None and n > a.ng_max_size) else [])
         try:
             p = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout)
             last = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
@@ -106,17 +117,23 @@ def main(argv=None) -> int:
         except subprocess.TimeoutExpired:
             row = {"n": n, "native_s": None, "native_error": f"size timed out after {a.timeout:g} s"}
         rows.append(row)
-        print(f"n={n}: unknowns {row.get('unknowns')}, nnz {row.get('nnz')}, native {row.get('native_s')} s "
+        print(f"n={n}: unknowns {row.get('unknowns')}, nnz {row.get('nnz')}, native {row.get('native_s')} s wall "
+              f"{row.get('native_cpu_s')} s CPU (load {row.get('load_before')} -> {row.get('load_after')}) "
               f"({row.get('engine', row.get('native_error', ''))}), ngspice {row.get('ngspice_s')} s "
               f"{row.get('ngspice_error', '')}, peak {row.get('peak_rss_mib', 0):.0f} MiB, error vs optimum "
               f"{row.get('error_vs_optimum')}, settled {row.get('settling_time_s')}", flush=True)
     ok = [r for r in rows if r.get("native_s")]
-    expo = None
+    expo = expo_wall = None
     if len(ok) >= 2:
-        expo = float(np.polyfit(np.log([r["nnz"] for r in ok]), np.log([r["native_s"] for r in ok]), 1)[0])
+        lnnz = np.log([r["nnz"] for r in ok])
+        expo = float(np.polyfit(lnnz, np.log([r["native_cpu_s"] for r in ok]), 1)[0])
+        expo_wall = float(np.polyfit(lnnz, np.log([r["native_s"] for r in ok]), 1)[0])
     if a.json:
+        print(json.dumps({"rows": rows}, default=float))
         print(json.dumps({"sizes": [r["n"] for r in rows], "native_s": [r.get("native_s") for r in rows],
-                          "ngspice_s": [r.get("ngspice_s") for r in rows], "growth_exponent": expo}))
+                          "native_cpu_s": [r.get("native_cpu_s") for r in rows],
+                          "ngspice_s": [r.get("ngspice_s") for r in rows], "growth_exponent": expo,
+                          "growth_exponent_wall": expo_wall}))
     return 0
 
 

@@ -7,7 +7,8 @@ real-time factor (flight seconds per wall second). Measures, never asserts.
 ``--backend analog-circuit`` flies one fixed board per run (board seed = run index, ``circuitqp.board``); the
 JSON then also has the board's counters of the last run (closed-form steps, model cache hits/misses, engine
 windows). Every JSON has the CPU time of the last timed run (``cpu_s_last_run``, getrusage user + system) and the
-load average, because the machine is shared, and the last run's collisions and min barrier. With --json the last output line is one JSON
+load average, because the machine is shared, ``real_time_factor_cpu`` (flight seconds per CPU second of the last
+run: the one-core factor on a shared machine), and the last run's collisions and min barrier. With --json the last output line is one JSON
 object.
 """
 from __future__ import annotations
@@ -70,6 +71,10 @@ def main(argv=None) -> int:
            "real_time_factor": a.duration / med, "mean_qp_solve_us": 1e6 * statistics.median(solves),
            "control_steps": int(round(a.duration * a.rate)), "first_run_wall_s": t_warm, "numba": HAVE_NUMBA,
            "python": platform.python_version(), "machine": platform.machine(), **last}
+    if out.get("cpu_s"):
+        # flight seconds per CPU second of the last run: the one-core real-time factor, meaningful when the
+        # machine is shared (the wall-clock factor then also counts other processes' time slices)
+        out["real_time_factor_cpu"] = a.duration / out["cpu_s"]
     try:
         import os
         out["load_average"] = list(os.getloadavg())

@@ -48,7 +48,8 @@ def cmd_random(args) -> int:
         i += 1
         try:
             r = refine(qp, engine=args.engine, rounds=args.rounds, board=_board(args), board_seed=i - 1,
-                       timeout=args.timeout, stop_kkt=0.0 if args.engine != "ngspice" else 1e-13)
+                       timeout=args.timeout, stop_kkt=0.0 if args.engine != "ngspice" else 1e-13,
+                       accelerate=args.accelerate, scale_variables=args.scale_variables)
         except RangeError:
             skipped += 1
             continue
@@ -71,6 +72,8 @@ def cmd_random(args) -> int:
     rates = np.array([(r["final"] / r["errors"][0]) ** (1.0 / max(len(r["errors"]) - 1, 1)) for r in ok
                       if r["errors"][0] > 0 and r["final"] > 0])
     summary = {"engine": args.engine, "rounds": args.rounds, "tolerance_pct": args.tolerance,
+               "accelerate": args.accelerate, "scale_variables": args.scale_variables,
+               "load_end": os.getloadavg()[0], "cpu_s": time.process_time(),
                "nic_tol_pct": args.nic_tol, "nic_margin": args.nic_margin, "problems": len(recs),
                "skipped_unrealizable": skipped, "failed": failed,
                "one_shot_median_rel_error": float(np.median(one)) if one.size else None,
@@ -180,6 +183,11 @@ def main(argv=None) -> int:
     p.add_argument("--timeout", type=float, default=20.0, help="ngspice wall-clock limit per run (s)")
     p.add_argument("--json", default=None)
     p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("--accelerate", choices=["anderson", "none"], default="anderson",
+                   help="Krylov (Anderson) combination of the rounds, or the stationary correction")
+    p.add_argument("--scale-variables", choices=["none", "auto", "always"], default="none",
+                   help="none (default): QPs the unscaled array cannot realize are skipped and redrawn, as in the "
+                        "issue's population; auto: they are solved with circuitqp.refine.column_scaling")
     p.set_defaults(func=cmd_random)
     p = sub.add_parser("mm")
     p.add_argument("--rounds", type=int, default=50)

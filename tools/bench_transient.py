@@ -84,6 +84,33 @@ def timed(fn, runs):
     return out, float(np.median(ts)), ts
 
 
+def _worker_cpu() -> float:
+    """CPU seconds (user + system) used so far by the ngspice worker process (``/proc``; NaN when unknown)."""
+    from circuitqp.sim import ngspice_proc
+    proc = getattr(ngspice_proc._WORKER, "_proc", None)
+    if proc is None:
+        return float("nan")
+    try:
+        with open(f"/proc/{proc.pid}/stat") as fh:
+            f = fh.read().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def timed_cpu(fn, runs, worker: bool = False):
+    """(result, median wall s, median CPU s, wall list, CPU list): CPU of this process (``time.process_time``), or
+    of the ngspice worker process with ``worker`` (the shared machine's load inflates wall time, not CPU time)."""
+    out, ts, cs = None, [], []
+    for _ in range(runs):
+        c0 = _worker_cpu() if worker else time.process_time()
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+        cs.append((_worker_cpu() if worker else time.process_time()) - c0)
+    return out, float(np.median(ts)), float(np.median(cs)), ts, cs
+
+
 def variants(base, n, seed=0):
     """n dicts {element: value}: resistors x(1 + 1 % N(0,1)), parasitic C x(1 + 20 % U(-1,1)),
     NIC compensation C x(1 + 10 % U(-1,1))."""
@@ -321,7 +348,8 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
     """Native vs ngspice at equal accuracy on the MAV REFERENCE array: both engines' error against a fine-step
     ngspice reference (NG_REFERENCE), ngspice swept over NG_SETTINGS; the ratio uses the fastest ngspice setting
     whose error (max over readout variables and time, QP units) is at most the native engine's, or, when none is,
-    the most accurate one (flagged). Times: median of ``runs``."""
+    the most accurate one (flagged). Times: median of ``runs``, wall and CPU (native: this process; ngspice: its
+    worker process, read from /proc); ``ratio`` on wall time, ``ratio_cpu`` on CPU time (same pick rule)."""
     from circuitqp.sim.ngspice_proc import run_transient_isolated
     _, base = reference_array()
     out = {}
@@ -337,16 +365,18 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
             ev = max(float(np.abs(res.nodes[n] - v_ref[n]).max()) for n in nl.nodes() if n in res.nodes and n in v_ref)
             return ey, ev
 
-        nat, tn, _ = timed(lambda: transient(nl, step, stop), runs)
+        nat, tn, tn_cpu, _, _ = timed_cpu(lambda: transient(nl, step, stop), runs)
         e_nat = errs(nat)
         rows = []
         for lab, opts, k in NG_SETTINGS:
             deck = _ng_variant(nl, opts)
             try:
-                r, tg, _ = timed(lambda: run_transient_isolated(deck, step, stop, tmax=k * step, timeout=timeout),
-                                 runs)
+                run_transient_isolated(deck, step, stop, tmax=k * step, timeout=timeout)   # worker started
+                r, tg, tg_cpu, _, _ = timed_cpu(
+                    lambda: run_transient_isolated(deck, step, stop, tmax=k * step, timeout=timeout), runs, True)
                 e = errs(r)
-                rows.append({"setting": lab, "median_s": tg, "readout_err": e[0], "node_err_V": e[1]})
+                rows.append({"setting": lab, "median_s": tg, "median_cpu_s": tg_cpu, "readout_err": e[0],
+                             "node_err_V": e[1]})
             except Exception as exc:  # noqa: BLE001 - a failed setting is reported, not fatal
                 rows.append({"setting": lab, "median_s": None, "error": f"{type(exc).__name__}: {exc}"[:200]})
             print(f"  {case} ngspice {lab}: {rows[-1]}", flush=True)
@@ -354,14 +384,20 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
         done = [r for r in rows if r.get("median_s") is not None]
         pick = min(ok, key=lambda r: r["median_s"]) if ok else (min(done, key=lambda r: r["readout_err"])
                                                                  if done else None)
-        out[case] = {"reference": NG_REFERENCE[0], "native_median_s": tn, "native_engine": nat.engine,
+        pick_cpu = min(ok, key=lambda r: r["median_cpu_s"]) if ok else pick
+        out[case] = {"reference": NG_REFERENCE[0], "native_median_s": tn, "native_median_cpu_s": tn_cpu,
+                     "ngspice_pick_cpu": pick_cpu,
+                     "ratio_cpu": (pick_cpu["median_cpu_s"] / tn_cpu) if pick_cpu and tn_cpu > 0 else None,
+                     "load_average": os.getloadavg(), "native_engine": nat.engine,
                      "native_readout_err": e_nat[0], "native_node_err_V": e_nat[1], "ngspice": rows,
                      "ngspice_pick": pick, "pick_reaches_native_accuracy": bool(ok),
                      "ratio": (pick["median_s"] / tn) if pick else None}
         print(f"{case}: native {tn * 1e3:.1f} ms (readout err {e_nat[0]:.2e}, node err {e_nat[1] * 1e3:.3f} mV); "
               f"ngspice pick {pick and pick['setting']} {pick and pick['median_s'] * 1e3:.1f} ms (readout err "
               f"{pick and pick['readout_err']:.2e}){'' if ok else ' [does not reach native accuracy]'}: ratio "
-              f"{out[case]['ratio']:.2f}x", flush=True)
+              f"{out[case]['ratio']:.2f}x; CPU: native {tn_cpu * 1e3:.1f} ms, ngspice "
+              f"{pick_cpu and pick_cpu['median_cpu_s'] * 1e3:.1f} ms, ratio {out[case]['ratio_cpu']:.2f}x "
+              f"(load {os.getloadavg()[0]:.1f})", flush=True)
     return out
 
 

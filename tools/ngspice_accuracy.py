@@ -7,7 +7,7 @@
 
 Families: ``acceptance`` — the 200 seeded QPs of the test suite (``circuitqp.testing.random_qp``, seed 20261213:
 2–20 variables, 0–30 inequalities, 0–5 equalities, off-diagonal H, bounds); ``property`` — small QPs with
-off-diagonal H, equality-only and mixed (:func:`offdiag_qp`, the family of tests/test_export_accuracy.py).
+off-diagonal H, equality-only and mixed (:func:`offdiag_qp`, the family of tests/sim/test_export_accuracy.py).
 Engines: ``stock`` runs ``ngspice -b -r RAW deck.cir`` (the Debian binary on the deck exactly as ``circuitqp synth``
 writes it; node voltages read from the binary rawfile at full precision), ``worker`` the killable worker
 (``circuitqp.sim.ngspice_proc``), ``inprocess`` PySpice's shared library in this process.

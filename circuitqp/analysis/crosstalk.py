@@ -7,8 +7,11 @@ The circuit
     (the DAC). Volts per unit are fixed by the output full scale ``full_scale`` [m/s^2]: a bound of +-full_scale
     maps to alpha times the DAC/rail limit v_rail (1 - headroom), alpha < 1 chosen (:func:`fit_headroom`) so that
     the NICs of rows active at full scale stay inside their rails; DAC outputs clip at the limit. The array is
-    realized with OPA2365 op-amp NICs (``circuitqp.realize.realize(netlist, "opamp")``) plus the board parasitics
-    of ``circuitqp.realize.REFERENCE``.
+    realized with OPA2365 op-amp NICs (``circuitqp.realize.realize(netlist, "opamp")``) with the prototype's NIC
+    compensation, ``circuitqp.realize.PREVIOUS_REFERENCE["nic_comp"]`` (1 nF across R2), which low-passes the motor
+    PWM. The fast ``REFERENCE`` board (auto compensation across the set resistor, ~15 us settling) follows the PWM
+    instead: on this tether it raised the prototype ripple RMS 0.46 -> 0.55 m/s^2 and flagged every phase as a diode
+    flip risk, so a fast board needs an ADC anti-alias filter or PWM-synchronous sampling (not modelled here).
 
 The crosstalk (``CrosstalkPreset``, built with ``circuitqp.realize.Parasitics`` / ``Aggressor``)
     The tether is a bundle of 44-AWG wires carrying the six DAC lines (row-source nets s*) and the six ADC lines
@@ -351,7 +354,7 @@ def build_netlist(circ: SaturationCircuit, preset: CrosstalkPreset, duties=None,
     adjacency = [(["0"] + order + ["0"], preset.c_adj)] if preset.c_adj > 0 else []   # return wires outside
     par = rz.Parasitics(c_variable=preset.c_variable, c_row=preset.c_row, c_nic=preset.c_nic,
                         coupling=coupling, adjacency=adjacency, aggressors=aggs)
-    nl = rz.realize(circ.netlist, "opamp", nic_comp=rz.REFERENCE["nic_comp"], parasitics=par)
+    nl = rz.realize(circ.netlist, "opamp", nic_comp=rz.PREVIOUS_REFERENCE["nic_comp"], parasitics=par)
     if vin is not None:
         vin = np.asarray(vin, float).reshape(-1)
         for name, v in zip(circ.rowsrc, vin):

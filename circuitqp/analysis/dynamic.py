@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from circuitqp.errors import CircuitQPError, InputError
+from circuitqp.realize import REFERENCE, AutoComp
 
 
 class DynamicConfigError(InputError):
@@ -36,19 +37,28 @@ class DynamicConfig:
     ``part`` (a name in ``circuitqp.devices.opamp.PARTS``) and the NIC design; parasitic capacitances (F) per net
     class; ``step`` "rest" or a fraction in (0, 1]; ``stop`` horizon (s); ``dt`` output step (s, default
     min(stop / 1000, aggressor period / 40)); ``t_adc`` ADC sample time (s, default ``stop``); ``settle_bits``;
-    ``waves``: how many of the evaluated samples keep a decimated readout waveform (for plots)."""
+    ``waves``: how many of the evaluated samples keep a decimated readout waveform (for plots).
+
+    Defaults are ``circuitqp.realize.REFERENCE`` (the fast board): ``nic_comp`` "auto" (a capacitor across each
+    NIC's set resistor sized from its port capacitance, ``nic_comp_excess``; a capacitance in F across R2, e.g.
+    1e-9 for ``PREVIOUS_REFERENCE``, or an ``AutoComp`` / its dict are accepted too) and ``nic_margin`` "auto"
+    (``realize``: only NICs with DC headroom below ``nic_min_headroom`` strengthened, scaled until the DC readout
+    moves by <= 1e-4 relative; or a fraction for every NIC, 0 = exact)."""
 
     samples: int = 8
-    part: str = "OPA2365"
-    nic_port: str = "ocs"
-    nic_ratio: float = 0.1
-    nic_r2: float = 10e3
-    nic_comp: float = 1e-9
-    c_variable: float = 5e-12
-    c_row: float = 5e-12
-    c_nic: float = 2e-12
+    part: str = REFERENCE["part"]
+    nic_port: str = REFERENCE["nic_port"]
+    nic_ratio: float = REFERENCE["nic_ratio"]
+    nic_r2: float = REFERENCE["nic_r2"]
+    nic_comp: object = REFERENCE["nic_comp"]
+    nic_comp_excess: float | None = REFERENCE.get("nic_comp_excess")
+    nic_margin: object = REFERENCE["nic_margin"]
+    nic_min_headroom: float = REFERENCE["nic_min_headroom"]
+    c_variable: float = REFERENCE["c_variable"]
+    c_row: float = REFERENCE["c_row"]
+    c_nic: float = REFERENCE["c_nic"]
     step: object = "rest"
-    stop: float = 2e-3
+    stop: float = REFERENCE["stop"]
     dt: float | None = None
     t_adc: float | None = None
     settle_bits: int = 12
@@ -66,7 +76,34 @@ class DynamicConfig:
         for k in ("nic_ratio", "nic_r2"):
             if not (np.isfinite(getattr(self, k)) and getattr(self, k) > 0):
                 raise DynamicConfigError(f"{k} = {getattr(self, k)!r} must be > 0")
-        for k in ("nic_comp", "c_variable", "c_row", "c_nic"):
+        if isinstance(self.nic_comp, dict):
+            try:
+                self.nic_comp = AutoComp(**self.nic_comp)
+            except TypeError as e:
+                raise DynamicConfigError(f"nic_comp {self.nic_comp!r}: an AutoComp needs excess, floor, "
+                                         f"digipot_ratio ({e})") from None
+        if isinstance(self.nic_comp, (str, AutoComp)):
+            if isinstance(self.nic_comp, str) and self.nic_comp != "auto":
+                raise DynamicConfigError(f"nic_comp {self.nic_comp!r}: use a capacitance in F, 'auto' or an AutoComp")
+            if self.nic_port != "ocs":
+                raise DynamicConfigError(f"nic_comp {self.nic_comp!r} sizes the compensation of 'ocs' NICs; "
+                                         f"nic_port is {self.nic_port!r}")
+        elif isinstance(self.nic_comp, bool) or not isinstance(self.nic_comp, (int, float, np.floating)) \
+                or not (np.isfinite(self.nic_comp) and self.nic_comp >= 0):
+            raise DynamicConfigError(f"nic_comp = {self.nic_comp!r}: use a capacitance >= 0 F, 'auto' or an AutoComp")
+        if self.nic_comp_excess is not None and not (
+                isinstance(self.nic_comp_excess, (int, float)) and not isinstance(self.nic_comp_excess, bool)
+                and np.isfinite(self.nic_comp_excess) and self.nic_comp_excess > -1):
+            raise DynamicConfigError(f"nic_comp_excess = {self.nic_comp_excess!r}: must be a finite fraction > -1")
+        if isinstance(self.nic_margin, str):
+            if self.nic_margin != "auto":
+                raise DynamicConfigError(f"nic_margin {self.nic_margin!r}: use a fraction with |margin| < 1 or 'auto'")
+        elif isinstance(self.nic_margin, bool) or not isinstance(self.nic_margin, (int, float, np.floating)) \
+                or not (np.isfinite(self.nic_margin) and abs(self.nic_margin) < 1):
+            raise DynamicConfigError(f"nic_margin = {self.nic_margin!r}: use a fraction with |margin| < 1 or 'auto'")
+        if not (isinstance(self.nic_min_headroom, (int, float)) and 0 <= self.nic_min_headroom < 1):
+            raise DynamicConfigError(f"nic_min_headroom = {self.nic_min_headroom!r} must be in [0, 1)")
+        for k in ("c_variable", "c_row", "c_nic"):
             v = getattr(self, k)
             if not (np.isfinite(v) and v >= 0):
                 raise DynamicConfigError(f"{k} = {v!r} F must be a finite capacitance >= 0")
@@ -104,8 +141,10 @@ def realize_sample(nl, cfg: DynamicConfig, variations, rng):
     from circuitqp.board.variations import apply_realized
     from circuitqp.realize import Parasitics, realize
     par = Parasitics(c_variable=cfg.c_variable, c_row=cfg.c_row, c_nic=cfg.c_nic)
+    excess = cfg.nic_comp_excess if isinstance(cfg.nic_comp, str) else None     # an AutoComp carries its own
     r = realize(nl, "opamp", part=cfg.part, nic_port=cfg.nic_port, nic_ratio=cfg.nic_ratio, nic_r2=cfg.nic_r2,
-                nic_comp=cfg.nic_comp, parasitics=par)
+                nic_comp=cfg.nic_comp, nic_comp_excess=excess, nic_margin=cfg.nic_margin,
+                nic_min_headroom=cfg.nic_min_headroom, parasitics=par)
     return apply_realized(r, variations, rng)
 
 

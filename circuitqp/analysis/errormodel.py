@@ -16,13 +16,17 @@ DC operating point. The JSON file carries the provenance (sweep configuration, h
     model = fit_error_model(train_records, provenance=header)
     model.save("errmodel.json");  model = ErrorModel.load("errmodel.json")
     report = validate(model, test_records)    # predicted vs measured RMS on held-out samples
+
+The closed-loop (structured) model of a board in the loop is fitted from flight logs by
+:func:`fit_flight_error_model` (defined in :mod:`circuitqp.errormodel`, below control, re-exported here):
+docs/error_model.md.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from circuitqp.errormodel import (FEATURES, FORMAT, ErrorModel, ErrorModelError, _law_eval,  # noqa: F401
-                                  law_bias)
+from circuitqp.errormodel import (FEATURES, FORMAT, TERMS, ErrorModel, ErrorModelError,  # noqa: F401
+                                  ErrorSampler, _law_eval, fit_flight_error_model, law_bias)
 
 
 def _arrays(records) -> tuple:
@@ -210,3 +214,4 @@ def validate_law(param: str, values, per_output_std, feature: str = "square", ho
             q.update(predicted_total=tp, measured_total=tm, rel_diff_total=abs(tp - tm) / max(tm, 1e-300))
         pts.append(q)
     return {"points": pts, "max_rel_diff": max(q["rel_diff"] for q in pts)}
+

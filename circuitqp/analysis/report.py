@@ -7,9 +7,11 @@ Options below are named as the ``circuitqp report`` flags; the keyword arguments
 same names with ``_`` (``--settling-samples`` -> ``settling_samples``). Runs on one dask cluster (local by default, ``--scheduler ADDRESS`` for an existing one, ``inline`` in-process):
 
 1. **main sweep** (N samples): resistor tolerance ``--tolerance`` %, NIC set resistors trimmed to the realized
-   stars with 0.1 % mismatch and conductance margin ``--nic-margin``, MAX5725 DAC and STM32F405 ADC quantization,
+   stars with 0.1 % mismatch and conductance margin ``--nic-margin`` (default: the ``--nic-design``'s, 0 for the
+   ``REFERENCE`` board, -0.01 for ``previous``; see :data:`NIC_DESIGNS`), MAX5725 DAC and STM32F405 ADC quantization,
    row inputs spread by ``--input-spread``; every sample's exact DC operating point (ideal diodes and NICs) gives
-   the DC error. The first ``--settling-samples K`` samples are also realized with op-amp NICs (``--part``,
+   the DC error. The first ``--settling-samples K`` samples are also realized with op-amp NICs (``--nic-design``
+   compensation and margins, ``--part`` (default: the design's),
    GBW spread ``--gbw-spread`` %, input offset ``--offset-uv`` uV, rail spread ``--rail-tol`` %, crosstalk
    ``--crosstalk-pf``) and evaluated dynamically (:mod:`circuitqp.analysis.dynamic`): eigen-stability, settling
    time after a DAC update (``--step``), error at the ADC sample instant. The error model is fitted on 70 % of
@@ -40,6 +42,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from circuitqp.errors import InputError
+from circuitqp.realize import PREVIOUS_REFERENCE, REFERENCE
 
 TOLERANCES = (0.1, 0.25, 0.5, 1.0, 2.0)
 DIGIPOT_BITS = (6, 7, 8, 10)
@@ -49,6 +52,21 @@ DIGIPOT_FULL_SCALE = (5e3, 10e3, 50e3, 100e3, 1e6)
 #: Op-amp parts ordered from cheapest to most expensive (assumption: typical single-unit distributor prices of the
 #: dual parts, TLV9062 < OPA2365 < ADA4807-2; not from a data sheet — override with --part-order).
 PART_ORDER = ("TLV9062", "OPA2365", "ADA4807")
+#: Board designs ``--nic-design`` selects (``DynamicConfig`` fields of the op-amp realization, and ``dc_margin``:
+#: the main and tolerance sweeps' NIC conductance margin, the ``--nic-margin`` default). "reference" is
+#: ``circuitqp.realize.REFERENCE`` (ADA4807, compensation across each NIC's set resistor sized from its port
+#: capacitance, per-NIC "auto" margins bounded to a 1e-4 relative DC change): stable without a blanket margin, so
+#: its DC sweep realizes the NICs exactly. "previous" is the report before 2026-12-18 (OPA2365, 1 nF across every
+#: NIC's R2, every NIC 1 % stronger: ``--nic-margin -0.01``), still the default: on the report's synthesized array
+#: (+-2.5 V, active rows with near-zero NIC headroom) "reference" is not stable in every sample (docs/report.md,
+#: "Board design").
+NIC_DESIGNS = {
+    "reference": {"part": REFERENCE["part"], "nic_comp": REFERENCE["nic_comp"],
+                  "nic_comp_excess": REFERENCE.get("nic_comp_excess"), "nic_margin": REFERENCE["nic_margin"],
+                  "nic_min_headroom": REFERENCE["nic_min_headroom"], "dc_margin": 0.0},
+    "previous": {"part": PREVIOUS_REFERENCE["part"], "nic_comp": PREVIOUS_REFERENCE["nic_comp"],
+                 "nic_comp_excess": None, "nic_margin": 0.0, "nic_min_headroom": 0.05, "dc_margin": -0.01},
+}
 
 
 class ReportError(InputError):
@@ -88,12 +106,12 @@ class ReportConfig:
     workers: int | None = None
     seed: int = 0
     tolerance: float = 1.0
-    nic_margin: float = -0.01
+    nic_margin: float | None = None
     input_spread: float = 0.1
     budget: float = 1.0
     latency_budget: float | None = None
     settling_samples: int = 8
-    part: str = "OPA2365"
+    part: str | None = None
     parts: str = ",".join(PART_ORDER)
     part_order: str = ",".join(PART_ORDER)
     gbw_spread: float = 20.0
@@ -110,9 +128,22 @@ class ReportConfig:
     digipot_rows: str | None = None
     coupling_pf: str = ",".join(f"{c:g}" for c in COUPLING_PF)
     no_progress: bool = False
+    error_budget: bool = True
+    budget_digipot_bits: int = 8
+    budget_crosstalk_pf: float = 2.0
+    budget_sources: str | None = None
+    nic_design: str = "previous"
 
     def __post_init__(self):
-        for k in ("parts", "part_order", "tolerances", "digipot_bits", "digipot_rows", "coupling_pf"):
+        if self.nic_design not in NIC_DESIGNS:
+            raise ReportError(f"--nic-design {self.nic_design!r}: use {' or '.join(NIC_DESIGNS)}")
+        d = NIC_DESIGNS[self.nic_design]
+        if self.part is None:
+            self.part = d["part"]
+        if self.nic_margin is None:
+            self.nic_margin = d["dc_margin"]
+        for k in ("parts", "part_order", "tolerances", "digipot_bits", "digipot_rows", "coupling_pf",
+                  "budget_sources"):
             v = getattr(self, k)
             if v is not None and not isinstance(v, str):
                 setattr(self, k, ",".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v))
@@ -170,7 +201,9 @@ def digipot_specs(nl, rows, bits, r_wiper=75.0) -> list:
 
 def _dyn(a, samples, part=None):
     step = a.step if a.step == "rest" else float(a.step)
-    return {"samples": int(samples), "part": part or a.part, "step": step, "stop": a.stop, "waves": 3}
+    d = NIC_DESIGNS[a.nic_design]
+    return {"samples": int(samples), "part": part or a.part, "step": step, "stop": a.stop, "waves": 3,
+            **{k: d[k] for k in ("nic_comp", "nic_comp_excess", "nic_margin", "nic_min_headroom")}}
 
 
 def _pct(rms_per_output, rng):
@@ -218,6 +251,10 @@ def _check_args(a):
             float(a.step)
         except ValueError:
             raise ReportError(f"--step {a.step!r}: use 'rest' or a fraction in (0, 1]") from None
+    if isinstance(a.budget_digipot_bits, bool) or not isinstance(a.budget_digipot_bits, (int, np.integer)) or \
+            not 1 <= a.budget_digipot_bits <= 32:
+        raise ReportError(f"--budget-digipot-bits {a.budget_digipot_bits!r}: need an integer in 1..32")
+    _finite(a.budget_crosstalk_pf, 0.0, "budget-crosstalk-pf")
     from circuitqp.devices.opamp import PARTS
     for what in ("parts", "part_order"):
         for p in str(getattr(a, what)).split(","):
@@ -225,6 +262,99 @@ def _check_args(a):
                 raise ReportError(f"--{what.replace('_', '-')}: unknown op-amp {p!r}; known: {', '.join(PARTS)}")
     if a.part.upper() not in PARTS:
         raise ReportError(f"--part {a.part!r}: known op-amps {', '.join(PARTS)}")
+
+
+# ------------------------------------------------------------------------------------------------ error budget
+#: Sources of the error budget: (name, kind, what) — kind "dc" (exact DC of the ideal array) or "dynamic" (op-amp
+#: realization, error at the ADC instant). "all" rows switch every source of their kind on together.
+BUDGET_DC = ("resistor tolerance", "NIC mismatch and margin", "digipot resolution", "DAC quantization",
+             "ADC quantization")
+BUDGET_DYNAMIC = ("op-amp offset", "op-amp GBW", "supply rails", "crosstalk")
+BUDGET_NONE = "op-amp realization alone"
+
+
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in name).strip("_")
+
+
+def budget_sources(a: "ReportConfig", nl, rows) -> list:
+    """[(name, kind, variations)] of the error budget: every source ALONE (all others off: the ideal array, or the
+    op-amp realization with nothing varied), the realization alone (dynamic baseline), and "all (dc)" /
+    "all (dynamic)" with every source of that kind together. Parameters are the main sweep's (``--tolerance``,
+    ``--nic-margin``, ``--offset-uv``, ``--gbw-spread``, ``--rail-tol``), digipots at ``--budget-digipot-bits`` on
+    the digipot rows, crosstalk at ``--budget-crosstalk-pf``; dynamic rows only with ``--settling-samples`` > 0
+    (K samples each; a sample whose op-amp realization has no operating point is counted, not evaluated).
+    ``--budget-sources`` (comma-separated names of :data:`BUDGET_DC` / :data:`BUDGET_DYNAMIC`) keeps a subset."""
+    res, nic, dac, adc = _base(a.tolerance, a.nic_margin)
+    dc = {"resistor tolerance": [res], "NIC mismatch and margin": [nic],
+          "digipot resolution": digipot_specs(nl, rows, a.budget_digipot_bits) if rows else [],
+          "DAC quantization": [dac], "ADC quantization": [adc]}
+    pick = None if a.budget_sources is None else {x.strip() for x in str(a.budget_sources).split(",") if x.strip()}
+    if pick is not None:
+        unknown = sorted(pick - set(BUDGET_DC) - set(BUDGET_DYNAMIC))
+        if unknown or not pick:
+            raise ReportError(f"--budget-sources {a.budget_sources!r}: unknown {unknown}; known: "
+                              f"{', '.join(BUDGET_DC + BUDGET_DYNAMIC)}")
+        dc = {k: v for k, v in dc.items() if k in pick}
+    out = [(k, "dc", v) for k, v in dc.items() if v]
+    all_dc = [x for k in dc for x in dc[k]]
+    if all_dc:
+        out.append(("all (dc)", "dc", all_dc))
+    if a.settling_samples:
+        gbw, off, rails, *xt = _realized(a, a.budget_crosstalk_pf)
+        dyn = {"op-amp offset": [off], "op-amp GBW": [gbw], "supply rails": [rails], "crosstalk": xt}
+        if pick is not None:
+            dyn = {k: v for k, v in dyn.items() if k in pick}
+        if any(dyn.values()):
+            out.append((BUDGET_NONE, "dynamic", []))
+            out += [(k, "dynamic", v) for k, v in dyn.items() if v]
+            out.append(("all (dynamic)", "dynamic", all_dc + [x for k in dyn for x in dyn[k]]))
+    return out
+
+
+def error_budget(results, rng, names_kinds) -> dict:
+    """The budget table from the finished budget sweeps: per source RMS, bias (mean error) and noise (std) per
+    output and overall in % of range, and the consistency of the "all" rows: for independent sources the noise
+    mean squares add (``noise_ratio`` = noise_all^2 / sum noise_i^2, 1 ideally) and the biases add per output
+    (``bias_residual_pct`` = RMS over outputs of bias_all - sum bias_i, % of range)."""
+    rows = []
+    for name, kind in names_kinds:
+        recs = results[("budget", name)].records
+        r = _rms_row(recs, rng, dynamic=kind == "dynamic")
+        b = None if r["bias_per_output"] is None else np.asarray(r["bias_per_output"])
+        nz = None if r["noise_per_output"] is None else np.asarray(r["noise_per_output"])
+        rows.append({"source": name, "kind": kind, **r, "bias_pct_range": _pct(None if b is None else np.abs(b), rng),
+                     "noise_pct_range": _pct(nz, rng)})
+    out = {"rows": rows, "consistency": {}}
+    for kind, all_name, base_name in (("dc", "all (dc)", None), ("dynamic", "all (dynamic)", BUDGET_NONE)):
+        by = {r["source"]: r for r in rows if r["kind"] == kind}
+        if all_name not in by or by[all_name]["noise_per_output"] is None:
+            continue
+        singles = [r for n, r in by.items() if n not in (all_name, base_name) and r["noise_per_output"] is not None]
+        if kind == "dynamic":        # "all (dynamic)" has the DC sources on too: they belong in its sum
+            singles += [r for r in rows if r["kind"] == "dc" and r["source"] != "all (dc)"
+                        and r["noise_per_output"] is not None]
+        fin = np.isfinite(rng) & (rng > 0)
+        if not singles or not fin.any():
+            continue
+        nz = lambda r: np.asarray(r["noise_per_output"])[fin] / rng[fin]
+        bs = lambda r: np.asarray(r["bias_per_output"])[fin] / rng[fin]
+        base_nz = nz(by[base_name]) if base_name in by else 0.0
+        base_b = bs(by[base_name]) if base_name in by else 0.0
+        # a dynamic single-source row contains the realization's own error once: count it once in the sum
+        own = lambda r: (base_nz, base_b) if r["kind"] == "dynamic" else (0.0, 0.0)
+        sum_ms = float(np.mean(sum(nz(r) ** 2 - own(r)[0] ** 2 for r in singles) + base_nz ** 2))
+        sum_b = sum(bs(r) - own(r)[1] for r in singles) + base_b
+        all_ms = float(np.mean(nz(by[all_name]) ** 2))
+        out["consistency"][kind] = {
+            "sources": [r["source"] for r in singles], "noise_all_pct": float(np.sqrt(all_ms) * 100),
+            "noise_sum_pct": float(np.sqrt(max(sum_ms, 0.0)) * 100),
+            "noise_ratio": all_ms / sum_ms if sum_ms > 0 else None,
+            "bias_all_pct": float(np.sqrt(np.mean(bs(by[all_name]) ** 2)) * 100),
+            "bias_sum_pct": float(np.sqrt(np.mean(sum_b ** 2)) * 100),
+            "bias_residual_pct": float(np.sqrt(np.mean((bs(by[all_name]) - sum_b) ** 2)) * 100),
+            "rms_all_pct": by[all_name]["rms_error_pct_range"]}
+    return out
 
 
 # ------------------------------------------------------------------------------------------------ run
@@ -280,6 +410,11 @@ def check_config(a: "ReportConfig"):
         for p in parts:
             plan.append((("part", p), base + _realized(a, a.crosstalk_pf), Ks, f"samples_{p}.jsonl",
                          _dyn(a, Ks, p)))
+    if a.error_budget:
+        for name, kind, vs in budget_sources(a, prob.netlist, rows):
+            dyn = kind == "dynamic"
+            plan.append((("budget", name), vs, K if dyn else nq, f"samples_budget_{_slug(name)}.jsonl",
+                         _dyn(a, K) if dyn else None))
     reals = {}
     for key, vs, n, f, dyn in plan:
         validate_all(prob.netlist, [v for v in vs if v["name"] not in ("opamp_gbw", "opamp_offset", "opamp_rails",
@@ -432,6 +567,9 @@ def summarize(a, prob, results, tols, bits_l, cpfs, parts, order, rows) -> tuple
         okg = [v for v, q in zip(g, pct) if q <= a.budget]
         tol_law = {"largest_tol_pct_within_budget": float(max(okg)) if okg else None,
                    "extrapolated": bool(okg and max(okg) > max(tols)), "grid_max_pct": float(g[-1])}
+    nk = [(k[1], "dynamic" if r.header["config"].get("dynamic") else "dc") for k, r in results.items()
+          if isinstance(k, tuple) and k[0] == "budget"]
+    budget = error_budget(results, rng, nk) if nk else None
     summary = {
         "problem": prob.name, "samples": len(main.records), "rms_error": meas["overall"],
         "rms_error_per_output": meas["per_output"].tolist(), "rms_error_pct_range": _pct(meas["per_output"], rng),
@@ -453,12 +591,13 @@ def summarize(a, prob, results, tols, bits_l, cpfs, parts, order, rows) -> tuple
         "budget_pct_range": a.budget, "latency_budget_s": a.latency_budget,
         "cheapest_tolerance_pct": cheapest_tol, "cheapest_digipot_bits": cheapest_bits,
         "cheapest_opamp": cheapest_part, "part_order": order, "answer_notes": edge,
-        "tolerance_from_law": tol_law,
+        "tolerance_from_law": tol_law, "error_budget": budget,
         "variations": main.header["config"]["variations"], "dynamic": main.header["config"].get("dynamic"),
         "command": _command(a),
         "notes": ("dynamic evaluation switched off (--settling-samples 0): no settling time, no stability"
                   if K == 0 else
-                  f"settling/stability on the first {K} main-sweep samples (op-amp {a.part}); coupling and op-amp "
+                  f"settling/stability on the first {K} main-sweep samples (op-amp {a.part}, NIC design "
+                  f"{a.nic_design}, DC NIC margin {a.nic_margin:g}); coupling and op-amp "
                   f"sweeps {max(2, K // 2)} dynamic samples per point; crosstalk enters through the linear "
                   "periodic-steady-state ripple model (circuitqp.analysis.dynamic.ripple)")}
     return summary, model
@@ -594,6 +733,25 @@ def _markdown(s, plots) -> str:
     for name, v in s["law_validation"].items():
         lines.append(f"- law `{name}` leave-one-out: max rel. diff {f(v['max_rel_diff'])} over "
                      f"{len(v['points'])} held-out points")
+    eb = s.get("error_budget")
+    if eb:
+        lines += ["", "## Error budget by source", "",
+                  "Each source alone (every other source off), then all together. DC rows: exact DC of the ideal "
+                  "array; dynamic rows: op-amp realization at the ADC instant (the realization's own error is the "
+                  f"'{BUDGET_NONE}' row). % of the output range (RMS over outputs).", "",
+                  "| source | kind | evaluated/samples | RMS % | bias % | noise % |", "|---|---|---|---|---|---|"]
+        for r in eb["rows"]:
+            lines.append(f"| {r['source']} | {r['kind']} | {r['evaluated']}/{r['samples']} | "
+                         f"{f(r['rms_error_pct_range'])} | "
+                         f"{f(r['bias_pct_range'])} | {f(r['noise_pct_range'])} |")
+        for kind, c in eb["consistency"].items():
+            lines.append("")
+            lines.append(f"- {kind} consistency: noise of all together {f(c['noise_all_pct'])} % vs the quadrature "
+                         f"sum of the single sources {f(c['noise_sum_pct'])} % (ratio of mean squares "
+                         f"{f(c['noise_ratio'])}); bias of all {f(c['bias_all_pct'])} % vs the sum of the single "
+                         f"biases {f(c['bias_sum_pct'])} % (residual {f(c['bias_residual_pct'])} %). Independent "
+                         "sources add (ratio ~1); sources that interact do not — the NIC set resistors are trimmed "
+                         "to the realized stars, so the NIC source compensates part of the resistor error")
     lines += ["", "## Tolerance sweep (DC)", "", "| tolerance % | samples | DC-valid | RMS error | % of range |",
               "|---|---|---|---|---|"]
     for r in s["tolerance_sweep"]:

@@ -1,12 +1,12 @@
 """Real part values for a QP circuit, the bill of materials, and the QP error those values cause.
 
-:func:`realize` maps every IR component to the value the board really has:
+:func:`choose_parts` maps every IR component to the value the board really has:
 
 * resistor ``R``           -> nearest E-series value (:mod:`circuitqp.board.eseries`);
 * resistor with ``meta["digipot"]`` -> MCP4251 channel: ``R = R_AB * N / 256 + R_W`` with the smallest
   ``R_AB`` in {5k, 10k, 50k, 100k} that reaches the value (or ``meta["digipot_rab"]``) and the nearest code N;
 * negative resistor ``G a b a b -g`` -> negative-impedance converter; its set resistor is matched to the row's
-  realized star resistors and built from two series E-series resistors (see :func:`realize`); the realized
+  realized star resistors and built from two series E-series resistors (see :func:`choose_parts`); the realized
   element is ``-1/R_set`` (R1 = R2 matched, op-amp ideal);
 * source ``V`` (to ground) -> DAC7578 channel: ``V = VREF * code / 4096 - VREF / 2`` (the circuit's ground is the
   mid-rail VMID = VREF / 2), when ``quantize_sources``;
@@ -32,7 +32,7 @@ from circuitqp.names import safe_text
 from circuitqp.board import eseries
 from circuitqp.board.eseries import SnapError, UnknownSeriesError, format_si  # noqa: F401  (re-exported)
 from circuitqp.board.footprints import (DAC_BITS, DIGIPOT_RAB, DIGIPOT_RW, DIGIPOT_STEPS, MissingFootprintError)
-from circuitqp.netlist.ir import GROUND, Netlist
+from circuitqp.netlist.ir import GROUND, KIND, Netlist
 
 BOM_COLUMNS = ("Reference", "Value", "Tolerance", "Footprint", "Kind", "Quantity", "MPN")
 DEFAULT_VREF = 5.0
@@ -137,7 +137,83 @@ def _centre(g, touch: dict, stiff: set):
     return None
 
 
-def realize(nl: Netlist, series: str = "E96", max_rel_error: float | None = None, tolerance: float | None = None,
+@dataclass
+class _Ctx:
+    """What the per-part builders of :func:`choose_parts` share."""
+
+    snap_r: object
+    tol: float
+    nlev: int
+    vref: float
+    dac_bits: int
+    quantize_sources: bool
+    r_w: float
+    digipot_max_rel_error: float | None
+    negres: list
+
+
+def _resistor(c, ctx):
+    if c.meta.get("digipot"):
+        rab, code, v = _digipot_setting(c.value, f"resistor {c.name}", ctx.r_w, c.meta.get("digipot_rab"),
+                                        max_rel_error=ctx.digipot_max_rel_error)
+        return Realization(c.name, "digipot", c.value, v, f"{format_si(rab)} code {code}", DIGIPOT_TOLERANCE,
+                           {"rab": rab, "code": code, "r_w": ctx.r_w})
+    v = ctx.snap_r(c.value, f"resistor {c.name}")
+    return Realization(c.name, "resistor", c.value, v, format_si(v), ctx.tol)
+
+
+def _conductance(c, ctx):
+    """A self-controlled G: negative -> NIC (sized after every resistor, see :func:`choose_parts`), positive ->
+    a resistor of 1/g; any other G has no part (None)."""
+    if not _is_self_controlled(c):
+        return None
+    if c.value < 0:
+        ctx.negres.append(c)
+        return None
+    if c.value > 0:
+        r = ctx.snap_r(1.0 / c.value, f"conductance {c.name}")
+        return Realization(c.name, "resistor", c.value, 1.0 / r, format_si(r), ctx.tol, {"ohms": r})
+    return None
+
+
+def _dac(c, ctx):
+    if GROUND not in c.nodes[:2] or c.nodes[0] == c.nodes[1]:
+        raise MissingFootprintError(f"component {c.name} (kind V, role {c.role or '-'}): a floating "
+                                    f"source between {c.nodes[0]} and {c.nodes[1]} cannot be a "
+                                    "ground-referenced DAC channel")
+    vref, nlev = ctx.vref, ctx.nlev
+    sign = 1.0 if c.nodes[1] == GROUND else -1.0
+    v = sign * (c.value or 0.0)
+    lo, hi = -vref / 2, vref * (nlev - 1) / nlev - vref / 2
+    code = int(round((v + vref / 2) / vref * nlev))
+    if not ctx.quantize_sources:
+        real = v
+    elif 0 <= code <= nlev - 1:
+        real = code * vref / nlev - vref / 2
+    else:
+        raise SnapError(f"source {c.name}: {v:.6g} V is outside the DAC range [{lo:.6g}, {hi:.6g}] V "
+                        f"around VMID (VREF {vref:g} V); scale the design into the rails")
+    code = min(max(code, 0), nlev - 1)
+    return Realization(c.name, "dac", c.value or 0.0, sign * real, f"code {code} ({format_si(v)}V)",
+                       None, {"code": code, "sign": sign, "vref": vref, "bits": ctx.dac_bits})
+
+
+def _diode(c, ctx):
+    return Realization(c.name, "diode", None, None, "1N4148W", None)
+
+
+def _reactive(c, ctx):
+    unit = KIND[c.kind].unit
+    v = eseries.snap(c.value, "E12", 1.0, 1e-15, 1e3, what=f"{c.kind} {c.name}")
+    return Realization(c.name, KIND[c.kind].part, c.value, v, format_si(v, unit), 0.1)
+
+
+# builders by part family (KindSpec.part of circuitqp.netlist.ir.KIND); None (E, I, X) has no PCB part
+_PARTS = {"resistor": _resistor, "conductance": _conductance, "dac": _dac, "diode": _diode,
+          "capacitor": _reactive, "inductor": _reactive}
+
+
+def choose_parts(nl: Netlist, series: str = "E96", max_rel_error: float | None = None, tolerance: float | None = None,
             rmin: float = eseries.R_MIN, rmax: float = eseries.R_MAX, r_w: float = DIGIPOT_RW,
             vref: float = DEFAULT_VREF, dac_bits: int = DAC_BITS, quantize_sources: bool = True,
             digipot_max_rel_error: float | None = None, nic: str = "pair", nic_ratio: float = 0.1) -> dict:
@@ -174,49 +250,16 @@ def realize(nl: Netlist, series: str = "E96", max_rel_error: float | None = None
             touch.setdefault(n, []).append(c)
     stiff = {GROUND} | {n for c in nl.by_kind("V") for n in c.nodes}
     negres = []
+    ctx = _Ctx(snap_r, tol, nlev, vref, int(dac_bits), quantize_sources, r_w, digipot_max_rel_error, negres)
     for c in nl.components:
-        if c.kind == "R":
-            if c.meta.get("digipot"):
-                rab, code, v = _digipot_setting(c.value, f"resistor {c.name}", r_w, c.meta.get("digipot_rab"),
-                                                max_rel_error=digipot_max_rel_error)
-                out[c.name] = Realization(c.name, "digipot", c.value, v, f"{format_si(rab)} code {code}",
-                                          DIGIPOT_TOLERANCE, {"rab": rab, "code": code, "r_w": r_w})
-            else:
-                v = snap_r(c.value, f"resistor {c.name}")
-                out[c.name] = Realization(c.name, "resistor", c.value, v, format_si(v), tol)
-        elif c.kind == "G" and _is_self_controlled(c) and c.value < 0:
-            negres.append(c)
-        elif c.kind == "G" and _is_self_controlled(c) and c.value > 0:
-            r = snap_r(1.0 / c.value, f"conductance {c.name}")
-            out[c.name] = Realization(c.name, "resistor", c.value, 1.0 / r, format_si(r), tol, {"ohms": r})
-        elif c.kind == "V":
-            if GROUND not in c.nodes[:2] or c.nodes[0] == c.nodes[1]:
-                raise MissingFootprintError(f"component {c.name} (kind V, role {c.role or '-'}): a floating "
-                                            f"source between {c.nodes[0]} and {c.nodes[1]} cannot be a "
-                                            "ground-referenced DAC channel")
-            sign = 1.0 if c.nodes[1] == GROUND else -1.0
-            v = sign * (c.value or 0.0)
-            lo, hi = -vref / 2, vref * (nlev - 1) / nlev - vref / 2
-            code = int(round((v + vref / 2) / vref * nlev))
-            if not quantize_sources:
-                real = v
-            elif 0 <= code <= nlev - 1:
-                real = code * vref / nlev - vref / 2
-            else:
-                raise SnapError(f"source {c.name}: {v:.6g} V is outside the DAC range [{lo:.6g}, {hi:.6g}] V "
-                                f"around VMID (VREF {vref:g} V); scale the design into the rails")
-            code = min(max(code, 0), nlev - 1)
-            out[c.name] = Realization(c.name, "dac", c.value or 0.0, sign * real, f"code {code} ({format_si(v)}V)",
-                                      None, {"code": code, "sign": sign, "vref": vref, "bits": int(dac_bits)})
-        elif c.kind == "D":
-            out[c.name] = Realization(c.name, "diode", None, None, "1N4148W", None)
-        elif c.kind in ("C", "L"):
-            v = eseries.snap(c.value, "E12", 1.0, 1e-15, 1e3, what=f"{c.kind} {c.name}")
-            out[c.name] = Realization(c.name, "capacitor" if c.kind == "C" else "inductor", c.value, v,
-                                      format_si(v, "F" if c.kind == "C" else "H"), 0.1)
-        else:
+        part = KIND[c.kind].part   # the physical part family of the per-kind table (circuitqp.netlist.ir.KIND)
+        build = _PARTS.get(part)
+        r = build(c, ctx) if build is not None else None
+        if r is None and c not in negres:
             raise MissingFootprintError(f"component {c.name} (kind {c.kind}, role {c.role or '-'}): no PCB part "
                                         "realizes this element (R, self-controlled G, grounded V, D, C, L only)")
+        if r is not None:
+            out[c.name] = r
     k_fixed = float(nic_ratio)
     if not (0 < k_fixed <= 1) or not any(abs(v - k_fixed * FEEDBACK_R2) < 1e-9 * FEEDBACK_R2
                                          for v in eseries.decade_values("E24", 1.0, FEEDBACK_R2)):
@@ -268,7 +311,7 @@ def snapped_netlist(nl: Netlist, real: dict) -> Netlist:
     comps = []
     for c in nl.components:
         r = real.get(c.name)
-        if r is not None and r.value is not None and c.kind in ("R", "G", "V", "C", "L"):
+        if r is not None and r.value is not None and KIND[c.kind].value != "none":
             comps.append(dataclasses.replace(c, value=r.value, meta=dict(c.meta)))
         else:
             comps.append(dataclasses.replace(c, meta=dict(c.meta)))

@@ -1,6 +1,6 @@
 """KiCad PCB netlist (``.net``, KiCad 6-8 s-expression *export* format) for a QP circuit, written with SKiDL.
 
-:func:`build_board` turns the netlist IR into a board: real parts with values (:func:`bom.realize`), footprints,
+:func:`build_board` turns the netlist IR into a board: real parts with values (:func:`bom.choose_parts`), footprints,
 pins on nets, stable reference designators; :func:`write_kicad` writes it through SKiDL's KiCad-8 netlist
 generator; :func:`export` writes the ``.net`` file, the BOM CSV and returns the BOM summary.
 
@@ -14,7 +14,7 @@ Board topology (single +5 V supply; the IR's ground ``0`` is the buffered mid-ra
   (``nic_port="ocs"``, open-circuit stable, as ``circuitqp.realize`` simulates it) or the non-inverting one
   (``"scs"``). R1/R2 = 0.1 by default (the output swings
   ``V_port + 0.1 (V_port - V_ref)`` instead of ``2 V_port - V_ref``), 1 for digipot set resistors. R_set is two
-  series resistors (``RSET`` + ``RSET2``) or a digipot channel, see :func:`bom.realize`. The reference terminal is
+  series resistors (``RSET`` + ``RSET2``) or a digipot channel, see :func:`bom.choose_parts`. The reference terminal is
   the stiff one (a DAC output, VMID or a superdiode output), because R2 returns ``(Va - Vb)/R2`` into it.
 * A diode in series with a NIC ending on a DAC node (synth's inequality row ``c -D- m -G- s``) is built as
   ``c -G- m -D- s`` (same series current, exactly equivalent for the ideal elements; ``Board.commuted``), so that:
@@ -161,14 +161,14 @@ def build_board(nl: Netlist, series: str = "E96", footprints: dict | None = None
                 nic_port: str = "ocs", **realize_kw) -> Board:
     """Board for netlist ``nl``: parts with values snapped to ``series``, footprints (defaults of
     :data:`footprints.DEFAULT_FOOTPRINTS` updated by ``footprints``), nets and references. ``realize_kw`` go to
-    :func:`bom.realize`. ``nic_port``: ``"ocs"`` (port on the op-amp's inverting input, the open-circuit-stable
+    :func:`bom.choose_parts`. ``nic_port``: ``"ocs"`` (port on the op-amp's inverting input, the open-circuit-stable
     NIC that ``circuitqp.realize`` simulates by default) or ``"scs"`` (non-inverting input, short-circuit stable).
     Raises NetlistError (malformed IR), UnknownSeriesError, SnapError, FootprintError/MissingFootprintError."""
     if nic_port not in ("ocs", "scs"):
         raise InputError(f"nic_port={nic_port!r}: use 'ocs' (inverting input) or 'scs' (non-inverting input)")
     nl.check()
     fps = merged_footprints(footprints)
-    real = bom.realize(nl, series, vref=vref, **realize_kw)
+    real = bom.choose_parts(nl, series, vref=vref, **realize_kw)
     b = _Builder(nl, fps, real)
     stiff = _stiff_nodes(nl)
     net = kicad_net

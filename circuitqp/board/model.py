@@ -60,6 +60,12 @@ class BoardError(InputError):
     """Bad board configuration or a QP the board cannot take (shape, non-diagonal Hessian, delta coefficient)."""
 
 
+def _auto_comp():
+    """The REFERENCE board's ``nic_comp``: C_Z auto with REFERENCE's excess (AutoComp)."""
+    from circuitqp.realize import REFERENCE, AutoComp
+    return AutoComp(REFERENCE.get("nic_comp_excess", AutoComp().excess))
+
+
 @dataclass(frozen=True)
 class BoardConfig:
     """Fixed design of one board.
@@ -70,13 +76,21 @@ class BoardConfig:
     resistors; r_mirror [ohm]: mirror-row stars of the variable with the smallest h/k^2 (see ``g_mirror``); tol: fixed-resistor tolerance (fraction, uniform); nic_tol: NIC feedback resistors (0.1 % parts);
     cal_tol: residual of the firmware's rheostat R_AB calibration; wiper_tol: wiper-resistance spread (the firmware
     assumes the typical value); nic_ratio_dyn: R1/R2 of the dynamic rows' NICs (R_Z = ratio / G on ``nic_pot``);
-    diodes: "keep" (near-ideal row diodes) or "superdiode"; part: op-amp; c_*: parasitics [F]; nic_comp [F];
+    diodes: "keep" (near-ideal row diodes) or "superdiode"; part: op-amp; c_*: parasitics [F]; nic_comp: F across
+    every NIC's R2, or ``circuitqp.realize.AutoComp`` / "auto" (C_Z across each NIC's set resistor; an AutoComp
+    without ``digipot_ratio`` gets ``nic_ratio_dyn`` when the board is realized, see :meth:`comp`);
     v_source_max [V]: the firmware clamps row sources (DAC values) to +-v_source_max, inside the op-amps' linear
     output range (a row source at the rail saturates its NIC even when the row does not conduct);
     nic_margin_fixed: margin of the box rows' NICs; nic_margin_mirror: margin of the mirror rows' NICs (negative =
     stronger: a mirror NIC cancels its two star resistors, whose far ends are held by the low ground rheostats of
     the variable, so its DC headroom is near zero and a 1 % resistor error makes it unstable; -5 % restores it at
-    the price of a common-mode error 2 * margin * V(c))."""
+    the price of a common-mode error 2 * margin * V(c); the C_Z compensation of :meth:`reference` needs none).
+
+    The defaults are still the previous board (:meth:`previous`, ``circuitqp.realize.PREVIOUS_REFERENCE``: OPA2365,
+    1 nF across R2, box stars 30 kohm, mirror stars 20 kohm, mirror -5 %): the fast REFERENCE board
+    (:meth:`reference`, the same board as ``circuitqp.board.design.board_config()``: ADA4807, C_Z auto, box stars
+    10 kohm, mirror stars 40 kohm, no mirror margin) flies better but makes the event-driven engine fail on some
+    diode-switching steps (no consistent switch state; docs/board.md, "Which board flies")."""
 
     ranges: tuple = (17.0, 17.0, 22.0)
     n_obstacles: int = 4
@@ -95,7 +109,7 @@ class BoardConfig:
     adc: ADCPart = STM32F405_ADC
     diodes: str = "keep"
     part: str = "OPA2365"
-    nic_comp: float = 1e-9
+    nic_comp: object = 1e-9
     v_source_max: float = 2.2
     nic_margin_fixed: float = 0.0
     nic_margin_mirror: float = -0.05
@@ -125,6 +139,43 @@ class BoardConfig:
             raise BoardError(f"board: diodes = {self.diodes!r}; use 'keep' or 'superdiode'")
         if self.v_signal > 0.95 * max(abs(self.adc.v_min), abs(self.adc.v_max)):
             raise BoardError(f"board: v_signal {self.v_signal} V does not fit the ADC window")
+        from circuitqp.realize import AutoComp
+        if isinstance(self.nic_comp, str):
+            if self.nic_comp != "auto":
+                raise BoardError(f"board: nic_comp {self.nic_comp!r}: use a capacitance in F, 'auto' or an AutoComp")
+        elif not isinstance(self.nic_comp, AutoComp) and not (
+                isinstance(self.nic_comp, (int, float)) and np.isfinite(self.nic_comp) and self.nic_comp >= 0):
+            raise BoardError(f"board: nic_comp {self.nic_comp!r} must be >= 0 F, 'auto' or an AutoComp")
+        if not (np.isfinite(self.nic_margin_mirror) and abs(self.nic_margin_mirror) < 0.5):
+            raise BoardError(f"board: nic_margin_mirror {self.nic_margin_mirror!r} must be in (-0.5, 0.5)")
+
+    @classmethod
+    def previous(cls, **overrides) -> "BoardConfig":
+        """The board until 2026-12-18 (``circuitqp.realize.PREVIOUS_REFERENCE``): OPA2365, 1 nF across every NIC's
+        R2, box stars 30 kohm, mirror stars 20 kohm, mirror NICs 5 % stronger; ``overrides``: other fields."""
+        kw = dict(part="OPA2365", nic_comp=1e-9, r_box=30e3, r_mirror=20e3, nic_margin_mirror=-0.05)
+        kw.update(overrides)
+        return cls(**kw)
+
+    @classmethod
+    def reference(cls, **overrides) -> "BoardConfig":
+        """The fast board of ``circuitqp.realize.REFERENCE`` (= ``circuitqp.board.design.board_config()``):
+        ADA4807, C_Z auto across each NIC's set resistor (AutoComp, REFERENCE's excess; the rheostat NICs sized
+        for ``nic_ratio_dyn``), box stars 10 kohm, mirror stars 40 kohm, no mirror margin; ``overrides``: other
+        fields."""
+        kw = dict(part="ADA4807", nic_comp=_auto_comp(), r_box=10e3, r_mirror=40e3, nic_margin_mirror=0.0)
+        kw.update(overrides)
+        return cls(**kw)
+
+    @property
+    def comp(self):
+        """The ``nic_comp`` the board is realized with: a capacitance (F) as given, "auto" / an AutoComp without
+        ``digipot_ratio`` completed with ``digipot_ratio = nic_ratio_dyn`` (the rheostat NICs' R1/R2)."""
+        from circuitqp.realize import AutoComp
+        c = AutoComp() if isinstance(self.nic_comp, str) else self.nic_comp
+        if isinstance(c, AutoComp) and c.digipot_ratio is None:
+            c = replace(c, digipot_ratio=float(self.nic_ratio_dyn))
+        return c
 
     @property
     def k(self) -> np.ndarray:
@@ -193,7 +244,7 @@ def board_template(cfg: BoardConfig) -> Netlist:
         nl.add(Component("D", f"DR{row}", (f"c{row}", f"m{row}"), None, model=DIODE_MODEL[0], role="diode",
                          meta={"row": row}))
         nl.add(Component("G", f"GN{row}", (f"m{row}", f"s{row}", f"m{row}", f"s{row}"), -g_open, role="negres",
-                         meta={"row": row, "digipot": True}))
+                         meta={"row": row, "digipot": True, "nic_ratio": cfg.nic_ratio_dyn}))
         nl.add(Component("V", f"VIN{row}", (f"s{row}", GROUND), 0.0, role="rowsrc", meta={"row": row}))
         row += 1
     for j, sg in BOX_ROWS:
@@ -362,7 +413,7 @@ def realize_board(cfg: BoardConfig) -> Netlist:
     par = rz.Parasitics(c_variable=cfg.c_variable, c_row=cfg.c_row, c_nic=cfg.c_nic)
     margins = {r: cfg.nic_margin_fixed for r in range(cfg.n_dyn + 7)}
     margins.update({cfg.n_dyn + 7 + j: cfg.nic_margin_mirror for j in range(N_VAR)})
-    nl = rz.realize(board_template(cfg), "opamp", part=cfg.part, nic_comp=cfg.nic_comp,
+    nl = rz.realize(board_template(cfg), "opamp", part=cfg.part, nic_comp=cfg.comp,
                     nic_margin=margins, diodes=cfg.diodes, parasitics=par)
     r2 = nl.meta["realization"]["nic_r2"]
     for d in range(cfg.n_dyn):
@@ -400,6 +451,10 @@ class Board:
         self.cache_size = int(cache_size)
         self._models = {}
         self._codes = None
+        self._param = {}                   # diode-state tuple -> affine reduction in the rheostat conductances
+        self.parametric = True
+        self.eigen_update = True
+        self._pot_g = np.full(len(self.pot_names), np.nan)     # stamped rheostat conductances (S)
         dn = dac_names(self.cfg)
         self._dac_dev = [self.ckt.device(n) for n in dn]
         self._dac_src = np.array([self.ckt._src_index[id(d)][0] for d in self._dac_dev], int)
@@ -470,6 +525,7 @@ class Board:
             for d, v in zip(devs, vals.tolist()):
                 d.set_value(v)
             ckt.restamp(devs)
+            self._pot_g[ch] = 1.0 / vals
             self.counters["restamped"] += int(ch.size)
         self._codes = codes.copy()
         v1s = self.fw.dac_volts(np.asarray(prog.dac, float))
@@ -498,9 +554,328 @@ class Board:
         w[self._dac_src] = self._dac_v
         return w
 
+    # ---------------------------------------------------------------------------------------------- reduction
+    _FIELDS = ("A", "B", "Bd", "Oy", "Ow", "Od", "Odd")
+    AFFINE_RTOL = 1e-9
+
+    def _reduced(self, states):
+        """Reduced model (``circuitqp.sim.mna.Reduced``) of the present circuit in the diode-state set ``states``
+        (already set on the circuit). For a fixed state set every field (A, B, Bd, Oy, Ow, Od, Odd) is an affine
+        function of the rheostat conductances g (S): a rheostat joins two capacitive nets, so its conductance enters
+        the dynamic rows and the reconstructed branch currents linearly and never the algebraic block. Per state set
+        the board keeps a reference reduction at g_ref and, per rheostat k that has moved, the exact derivative
+        dF/dg_k (two extra reductions with g_k + delta and g_k + 2 delta: affinity checked to AFFINE_RTOL); a new
+        code set then costs F(g_ref) + sum_k (g_k - g_ref_k) dF/dg_k instead of a reduction. A state set whose
+        fields are not affine in some g_k (or whose coordinates move) is reduced exactly at every code set."""
+        ckt = self.ckt
+        if not self.parametric:
+            return ckt.reduce()
+        g = self._pot_g
+        ps = self._param.get(states)
+        if ps is None:
+            red = ckt.reduce()
+            self._param[states] = {"g": g.copy(), "red": red, "D": {}, "ok": True}
+            self._count("param_bases")
+            return red
+        if not ps["ok"]:
+            return ckt.reduce()
+        K = np.flatnonzero(g != ps["g"])
+        D = ps["D"]
+        missing = [int(k) for k in K if int(k) not in D]
+        if missing:
+            red = ckt.reduce()                         # exact at the present g: the new reference
+            for grp in self._independent_groups(missing, red):
+                batch = self._derivatives(grp, red) if len(grp) > 1 else None
+                if batch is not None:
+                    D.update(batch)
+                    continue
+                for k in grp:
+                    dk = self._derivative(k, red)
+                    if dk is None:
+                        ps["ok"] = False
+                        self._count("param_not_affine")
+                        return red
+                    D[k] = dk
+            # free check of affinity along the way from the old reference (every derivative is known now)
+            pred = self._affine(ps["red"], D, K, g[K] - ps["g"][K])
+            for f in self._FIELDS:
+                a, b = getattr(pred, f), getattr(red, f)
+                if a.size and np.abs(a - b).max() > self.AFFINE_RTOL * max(np.abs(b).max(), 1e-300):
+                    ps["ok"] = False
+                    self._count("param_not_affine")
+                    return red
+            ps["g"], ps["red"] = g.copy(), red
+            self._count("param_rebased")
+            return red
+        self._count("param_models")
+        return self._affine(ps["red"], D, K, g[K] - ps["g"][K])
+
+    def _affine(self, red0, D, K, dg):
+        """F(g_ref) + sum_k dg_k dF/dg_k for every field of the reduction ``red0`` (see ``_reduced``)."""
+        from circuitqp.sim.mna import Reduced
+        out = {}
+        for f in self._FIELDS:
+            F = getattr(red0, f)
+            copied = False
+            for k, d in zip(K.tolist(), dg.tolist()):
+                ent = D[int(k)].get(f)
+                if ent is None:
+                    continue
+                if not copied:
+                    F, copied = F.copy(), True         # fields no rheostat moves are shared (read-only)
+                rows, V = ent
+                if rows is None:
+                    F += d * V
+                else:
+                    F[rows] += d * V
+            out[f] = F
+        return Reduced(ysel=red0.ysel, yproj=red0.yproj, info=dict(red0.info), **out)
+
+    def _volt(self, red, k) -> np.ndarray:
+        """l_k = a_k^T [Oy | Ow | Od | Odd] (the voltage across rheostat k in the reduced coordinates)."""
+        a, b = self._pot_dev[k].idx
+        M = np.hstack([red.Oy, red.Ow, red.Od, red.Odd]) if "_OM" not in red.info else red.info["_OM"]
+        red.info["_OM"] = M
+        return (M[a] if a >= 0 else 0.0) - (M[b] if b >= 0 else 0.0)
+
+    def _independent_groups(self, ks, red) -> list:
+        """Split rheostats ``ks`` greedily into groups with linearly independent voltage functionals l_k (a loop
+        of rheostats, e.g. a cross pair and its two ground rheostats, makes them dependent), one batched
+        derivative reduction each."""
+        groups = []
+        for k in ks:
+            lk = self._volt(red, k)
+            for g in groups:
+                Lg = np.vstack(g[1] + [lk])
+                sv = np.linalg.svd(Lg, compute_uv=False)
+                if sv[-1] > 1e-6 * sv[0]:
+                    g[0].append(k)
+                    g[1].append(lk)
+                    break
+            else:
+                groups.append(([k], [lk]))
+        red.info.pop("_OM", None)
+        return [g[0] for g in groups]
+
+    def _derivatives(self, ks, red):
+        """{k: derivative} (as ``_derivative``) of the rheostats ``ks`` from ONE reduction with all of them
+        perturbed: rheostat k's current g_k a_k^T x enters every field through the functional
+        l_k = a_k^T [Oy | Ow | Od | Odd] (its voltage), so dF/dg_k = f_k l_k^T and the joint difference
+        sum_k delta_k f_k l_k^T is split by least squares on the known l_k. None when the split does not reproduce
+        the difference to 1e-10 (dependent functionals) or the coordinates moved (then one reduction each)."""
+        ckt = self.ckt
+        devs = [self._pot_dev[k] for k in ks]
+        r_old = [d.value for d in devs]
+        g0 = 1.0 / np.array(r_old)
+        delta = np.maximum(g0, 1e-4)
+        try:
+            for d, g, dl in zip(devs, g0, delta):
+                d.set_value(1.0 / (g + dl))
+            ckt.restamp(devs)
+            r1 = ckt.reduce()
+        finally:
+            for d, v in zip(devs, r_old):
+                d.set_value(v)
+            ckt.restamp(devs)
+        self._count("param_derivative_reductions")
+        if not (np.array_equal(r1.ysel, red.ysel) and np.array_equal(r1.yproj, red.yproj)):
+            return None
+
+        def volt(M, dev):
+            a, b = dev.idx
+            return (M[a] if a >= 0 else 0.0) - (M[b] if b >= 0 else 0.0)
+
+        groups = (("A", "B", "Bd"), ("Oy", "Ow", "Od", "Odd"))
+        outs = {k: {} for k in ks}
+        for fields in groups:
+            src = ("Oy", "Ow", "Od", "Odd")[:len(fields)]
+            L = np.array([np.concatenate([np.atleast_1d(volt(getattr(red, f), d)) for f in src]) for d in devs])
+            dF = np.hstack([getattr(r1, f) - getattr(red, f) for f in fields])
+            if not dF.size or not np.any(dF):
+                continue
+            sv = np.linalg.svd(L, compute_uv=False)
+            if not (sv.size == len(ks) and sv[-1] > 1e-6 * sv[0]):
+                return None                                    # (nearly) dependent functionals
+            Fm = np.linalg.lstsq(L.T, dF.T, rcond=None)[0].T       # (rows, n): f_k delta_k
+            if np.abs(dF - Fm @ L).max() > 1e-10 * np.abs(dF).max():
+                return None
+            widths = np.cumsum([0] + [getattr(red, f).shape[1] for f in fields])
+            for j, k in enumerate(ks):
+                fk = Fm[:, j] / delta[j]
+                rows = np.flatnonzero(fk != 0.0)
+                if not rows.size:
+                    continue
+                for i, f in enumerate(fields):
+                    lk = L[j, widths[i]:widths[i + 1]]
+                    if not np.any(lk):
+                        continue
+                    Dv = np.outer(fk[rows], lk)
+                    outs[k][f] = (None, np.outer(fk, lk)) if rows.size > 0.5 * fk.size else (rows, Dv)
+        self._count("param_batched", len(ks))
+        return outs
+
+    def _derivative(self, k, red):
+        """{field: (rows or None, dF/dg_k)} of rheostat k at the present circuit (reduction ``red``) from one
+        reduction with g_k + delta (exact for an affine field; ``_reduced`` checks the affinity); None when the
+        dynamic coordinates changed."""
+        ckt = self.ckt
+        dev = self._pot_dev[k]
+        r_old = dev.value
+        g0 = 1.0 / r_old
+        delta = max(g0, 1e-4)
+        try:
+            dev.set_value(1.0 / (g0 + delta))
+            ckt.restamp([dev])
+            r1 = ckt.reduce()
+        finally:
+            dev.set_value(r_old)
+            ckt.restamp([dev])
+        self._count("param_derivative_reductions")
+        if not (np.array_equal(r1.ysel, red.ysel) and np.array_equal(r1.yproj, red.yproj)):
+            return None
+        out = {}
+        for f in self._FIELDS:
+            F0, F1 = getattr(red, f), getattr(r1, f)
+            if F0.size == 0:
+                continue
+            Dv = (F1 - F0) / delta
+            rows = np.flatnonzero(np.any(Dv != 0.0, axis=1))
+            if rows.size:
+                out[f] = (None, Dv) if rows.size > 0.5 * Dv.shape[0] else (rows, Dv[rows])
+        return out
+
+    EIGEN_KMAX = 5            # rank-1 eigen-updates per model before a fresh eigendecomposition is cheaper
+    EIGEN_DEPTH = 32          # chained updates before a fresh eigendecomposition (rounding does not pile up)
+    EIGEN_PARENTS = 48        # modal models kept per diode-state set as parents of eigen-updates
+
+    def _rank1(self, ps, k):
+        """(u, v) with dA/dg_k = u v^T for rheostat k in state set ``ps`` (None: A does not depend on g_k;
+        False: not rank 1)."""
+        ent = ps["D"][k]
+        uv = ent.get("uv")
+        if uv is None:
+            a = ent.get("A")
+            if a is None:
+                uv = ent["uv"] = ()
+            else:
+                rows, Dv = a
+                r = ps["red"].r
+                Dd = Dv if rows is None else np.zeros((r, r))
+                if rows is not None:
+                    Dd[rows] = Dv
+                i, j = np.unravel_index(int(np.argmax(np.abs(Dd))), Dd.shape)
+                u = Dd[:, j].copy()
+                v = Dd[i, :] / Dd[i, j]
+                ok = np.abs(Dd - np.outer(u, v)).max() <= 1e-12 * np.abs(Dd).max()
+                uv = ent["uv"] = (u, v) if ok else False
+        return uv
+
+    def _prepare_modal(self, m) -> None:
+        """``_Model.prepare`` of the board's models (also when the event-driven engine asks): a rank-1
+        eigen-update from a parent (``_modal_update``) or the eigendecomposition; a modal result becomes a parent
+        of its state set."""
+        if m.ready:
+            return
+        if not (self.eigen_update and self._modal_update(m)):
+            type(m).prepare(m)
+        ps = self._param.get(m.__dict__.get("_board_states"))
+        if ps is not None and m.modal and m.r:
+            from types import SimpleNamespace
+            par = ps.setdefault("parents", [])
+            # only what an update needs (the model itself, with its reduction, may leave the code-set cache)
+            par.append(SimpleNamespace(r=m.r, lam=m.lam, V=m.V, Vinv=m.Vinv, _board_g=m._board_g,
+                                       _board_depth=m.__dict__.get("_board_depth", 0)))
+            if len(par) > self.EIGEN_PARENTS:
+                del par[0]
+
+    _PROBES: dict = {}
+
+    @classmethod
+    def _probe(cls, r: int) -> np.ndarray:
+        """Fixed probe vector (r,) of the eigen-update residual check (seeded: runs are reproducible)."""
+        z = cls._PROBES.get(r)
+        if z is None:
+            z = cls._PROBES[r] = np.random.default_rng(12345).uniform(0.5, 1.5, r) * \
+                np.exp(2j * np.pi * np.arange(r) / max(r, 1))
+        return z
+
+    def _modal_update(self, m) -> bool:
+        """Modal form of model ``m`` from a modal model of the same diode-state set (its parent: the one of the
+        last EIGEN_PARENTS with the fewest rheostats set differently): the parent's A and m's differ by sum_k dg_k u_k v_k^T over the k rheostats whose code differs (rank 1 each,
+        ``_rank1``), so each term is one rank-1 update of the eigendecomposition in the parent's modal coordinates
+        (``kernels.secular_rank1``: the roots of the secular equation and explicit right/left eigenvectors).
+        Accepted when every root converged and is simple, the eigenvector basis is as well conditioned as
+        ``_Model.prepare`` requires, and the residual |A V - V diag(lam)| is at the rounding level of A; else False
+        (the caller runs the eigendecomposition)."""
+        from circuitqp.board.kernels import secular_rank1
+        ps = self._param.get(m.__dict__.get("_board_states"))
+        if ps is None or not ps["ok"]:
+            return False
+        pars = ps.get("parents")
+        if not pars:
+            return False
+        # the parent: the modal model of this state set with the fewest rheostats set differently (the most
+        # recent among equals; kappa moves all ground rheostats, and often back to an earlier setting)
+        G = np.array([p_._board_g for p_ in pars])
+        nd = np.count_nonzero(G != m._board_g[None, :], axis=1)
+        i = int(len(pars) - 1 - np.argmin(nd[::-1]))
+        par = pars[i]
+        if par.r != m.r or par.__dict__.get("_board_depth", 0) >= self.EIGEN_DEPTH:
+            return False
+        dg = m._board_g - par._board_g
+        K = np.flatnonzero(dg)
+        if K.size > self.EIGEN_KMAX:
+            return False
+        lam, V, W = par.lam, par.V, par.Vinv
+        r = m.r
+        X = np.empty((r, r), complex)
+        Y = np.empty((r, r), complex)
+        for k in K.tolist():
+            if k not in ps["D"]:
+                return False
+            uv = self._rank1(ps, k)
+            if uv is False:
+                return False
+            if uv == ():
+                continue
+            u, v = uv
+            mu = np.empty(r, complex)
+            sv = np.empty(r, complex)
+            st, kc = secular_rank1(lam, W @ (dg[k] * u), V.T @ v.astype(complex), 60, X, Y, mu, sv)
+            if st != 0 or not kc < 1e6:
+                self._count(f"eigen_update_failed_{st}")
+                return False
+            V = V @ X
+            W = (Y / sv[:, None]) @ W
+            lam = mu
+        # residual on a fixed probe vector z (one O(r^2) product instead of A V): |A V z - V (lam z)| against the
+        # rounding level of A times sum_i |z_i| |v_i|
+        A = m.red.A
+        z = self._probe(r)
+        res = np.abs(A @ (V @ z) - V @ (lam * z)).max()
+        if not res <= 1e-11 * np.abs(A).max() * float(np.abs(V).max(axis=0) @ np.abs(z)):
+            self._count("eigen_update_residual")
+            return False
+        cond = np.linalg.norm(V, 1) * np.linalg.norm(W, 1)
+        if not (np.isfinite(cond) and cond <= 1e8):
+            return False
+        # (no _flush of the products as in _Model.prepare: an updated basis is a product of well-scaled factors,
+        # nothing in it approaches the subnormal range _flush guards against)
+        m.modal = True
+        m.lam = lam
+        m.V, m.Vinv = V, W
+        m.Bm = W @ m.red.B
+        m.Bdm = W @ m.red.Bd
+        m.EyV = m.Ey @ V
+        m._OyV = None
+        m.ready = True
+        m._board_depth = par.__dict__.get("_board_depth", 0) + 1
+        self._count("eigen_updates")
+        self._count("eigen_update_rank1", int(K.size))
+        return True
+
     def _engine(self, key):
-        from circuitqp.sim.transient import ExactEngine
-        eng = ExactEngine(self.ckt)
+        eng = _BoardEngine(self.ckt, self)
         cache = self._models.pop(key, None)        # LRU: a hit moves to the end
         if cache is not None:
             self._models[key] = cache
@@ -529,8 +904,10 @@ class Board:
     def adc(self, volts: np.ndarray) -> np.ndarray:
         """Quantize ADC-net voltages (V) to the ADC codes' voltages."""
         a = self.cfg.adc
-        k = np.clip(np.round((volts - a.v_min) / a.lsb), 0, 2 ** a.bits - 1)
-        return a.v_min + k * a.lsb
+        lsb = a.lsb
+        k = np.round((volts - a.v_min) / lsb)
+        k = np.minimum(np.maximum(k, 0.0), 2 ** a.bits - 1)
+        return a.v_min + k * lsb
 
     def step(self, prog: Program, t_sample: float, settle_stop: bool = True) -> dict:
         """See :meth:`_step`. The first call sets the process's OpenBLAS libraries to one thread (the products are
@@ -659,24 +1036,27 @@ class Board:
         if q is False:
             self._count("cf_not_modal")
             return None
+        from circuitqp.board.kernels import closed_form_step
         red = m.red
         w = self.source_values()
-        y0 = red.y_from_x(x) + red.Bd @ (w - w_old)
-        xi_inf = -(m.Bm @ w) * q["inv_lam"]
-        c = m.Vinv @ y0 - xi_inf
-        ac = np.abs(c)
-        if q["tol"] is not None:
-            g_inf = (m.EyV @ xi_inf).real + q["Ew"] @ w
-            bad = np.flatnonzero(g_inf - q["absEyV"] @ ac < -q["tol"])
+        k = q["k"]
+        c, xi_inf, g_inf = np.empty(m.r, complex), np.empty(m.r, complex), np.empty(k["n_ev"])
+        x_t = np.empty(x.size)
+        lsb = self.cfg.adc.lsb
+        crude_bad, settled0 = closed_form_step(k["Wr"], k["Wi"], k["yproj"], x[red.ysel], k["Bdm"], w - w_old,
+                                               k["Bm"], w, q["inv_lam"], k["Er"], k["Ei"], k["Ew"], k["absEyV"],
+                                               k["tol"], k["check"], k["absO"], lsb, m.lam, float(t_sample),
+                                               k["Vr"], k["Vi"], k["Oy"], k["Ow"], c, xi_inf, g_inf, x_t)
+        if crude_bad:
+            bad = np.flatnonzero(g_inf - q["absEyV"] @ np.abs(c) < -q["tol"])
             if bad.size and not self._no_switch(q, m, c, g_inf, bad, t_sample):
                 self._count("cf_bound")
                 return None
-        amp = q["absO"] * ac[None, :]                       # (8, r)
-        lsb = self.cfg.adc.lsb
         settled = None
-        if amp.sum(axis=1).max() <= lsb:
+        if settled0:
             settled = 0.0
         else:
+            amp = q["absO"] * np.abs(c)[None, :]               # (8, r)
             tg = t_sample * q["geo"]
             bnd = (amp @ np.exp(-q["decay"][:, None] * tg[None, :])).max(axis=0)
             ok = np.flatnonzero(bnd <= lsb)
@@ -686,9 +1066,6 @@ class Board:
                 dev = np.abs((q["O"] @ (np.exp(m.lam[:, None] * tt[None, :]) * c[:, None])).real).max(axis=0)
                 badi = np.flatnonzero(dev > lsb)
                 settled = float(tt[badi[-1]]) if badi.size else 0.0
-        xi_t = xi_inf + np.exp(m.lam * t_sample) * c
-        y_t = (m.V @ xi_t).real
-        x_t = red.Oy @ y_t + red.Ow @ w
         return x_t, settled
 
     MAX_EVENTS = 64
@@ -702,13 +1079,12 @@ class Board:
         model, more than MAX_EVENTS events, no consistent set): the sources are then put back to their ramps
         and the state set to the step's start, for the general engine."""
         from scipy.optimize import brentq
-        from circuitqp.sim.transient import _event_tols, _scales
         ckt = self.ckt
         states0 = ckt.states()
         ramped = set(self._ramped)
         self._hold_sources()
         w = self.source_values()
-        tol = _event_tols(ckt, *_scales(ckt, x))
+        tol = self._event_tols(x)
         segs = []
         try:
             m0 = eng.model(states0)
@@ -885,13 +1261,26 @@ class Board:
         lo = g[:, :-1] - q["_h"][None, :] * dmax
         return bool(np.all(lo >= -q["tol"][rows, None]))
 
+    def _event_tols(self, x) -> np.ndarray:
+        """``circuitqp.sim.events._event_tols(ckt, *_scales(ckt, x))`` for the present diode states, with the
+        per-device current/voltage classification cached per state set (the formula is the engine's)."""
+        ckt = self.ckt
+        key = ckt.states()
+        cache = self.__dict__.setdefault("_tol_cur", {})
+        cur = cache.get(key)
+        if cur is None:
+            cur = cache[key] = np.array([any(not ckt.is_node[i] for i in d.event()[0]) for d in ckt.pl], bool)
+        v = np.abs(x[ckt.is_node]).max(initial=0.0)
+        i = np.abs(x[~ckt.is_node]).max(initial=0.0)
+        vs, is_ = max(v, 1e-3), max(i, 1e-9)
+        return np.where(cur, 1e-9 * is_ + 1e-15, 1e-9 * vs + 1e-12)
+
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
     def _prepare_closed_form(self, m, x):
         """Per-model constants of :meth:`_closed_form` (cached on the model; False when it does not apply)."""
-        from circuitqp.sim.transient import _event_tols, _scales
-        m.prepare()
+        m.prepare()                                  # _prepare_modal (BoardEngine models)
         if not m.modal or not m.r or np.max(m.lam.real) >= 0:
             m._board = False
             return False
@@ -900,10 +1289,21 @@ class Board:
         O = m.OyV[rows] if m.__dict__.get("_OyV") is not None else m.red.Oy[rows] @ m.V
         tol = None
         if self.ckt.pl:
-            vs, is_ = _scales(self.ckt, x)
-            tol = _event_tols(self.ckt, vs, is_)
+            tol = self._event_tols(x)
         q = {"O": O, "absO": np.abs(O), "decay": -m.lam.real, "inv_lam": 1.0 / m.lam, "tol": tol,
              "absEyV": np.abs(m.EyV), "Ew": m.Ew, "geo": np.geomspace(1e-4, 1.0, 48)}
+        red = m.red
+        cc = np.ascontiguousarray
+        n_ev = m.EyV.shape[0]
+        q["k"] = {"Wr": cc(m.Vinv.real, dtype=float), "Wi": cc(m.Vinv.imag, dtype=float),
+                  "yproj": cc(red.yproj, dtype=float), "Bdm": cc(m.Bdm, dtype=complex),
+                  "Bm": cc(m.Bm, dtype=complex), "Er": cc(m.EyV.real, dtype=float),
+                  "Ei": cc(m.EyV.imag, dtype=float), "Ew": cc(m.Ew, dtype=float),
+                  "absEyV": cc(q["absEyV"], dtype=float), "check": tol is not None,
+                  "tol": cc(tol if tol is not None else np.zeros(n_ev), dtype=float), "n_ev": n_ev,
+                  "absO": cc(q["absO"], dtype=float), "Vr": cc(m.V.real, dtype=float),
+                  "Vi": cc(m.V.imag, dtype=float), "Oy": cc(red.Oy, dtype=float),
+                  "Ow": cc(red.Ow, dtype=float)}
         m._board = q
         return q
 
@@ -928,3 +1328,41 @@ class Board:
         v = x[self._ro_rows]
         return {"x": self._ro_M @ self.adc(v), "x_exact": self._ro_M @ v, "settling_time_s": settled,
                 "stable": bool(stable), "t_end": float(t_end), "states": self.ckt.states()}
+
+
+def _board_engine_class():
+    from circuitqp.sim.transient import ExactEngine, _Model, _event_rows
+
+    class BoardEngine(ExactEngine):
+        """The exact engine with the board's reductions (:meth:`Board._reduced`: affine in the rheostat
+        conductances per diode-state set) instead of a reduction per (code set, state set)."""
+
+        def __init__(self, ckt, board):
+            super().__init__(ckt)
+            self.board = board
+
+        def model(self, states):
+            key = tuple(states)
+            m = self.cache.get(key)
+            if m is None:
+                self.ckt.set_states(key)
+                m = _Model(self.board._reduced(key), _event_rows(self.ckt))
+                m._board_states = key
+                m._board_g = self.board._pot_g.copy()
+                m.prepare = (lambda mm=m, bd=self.board: bd._prepare_modal(mm))
+                self.cache[key] = m
+                self.counters["reductions"] += 1
+            elif key != tuple(self.ckt._stamped) or key != self.ckt.states():
+                self.ckt.set_states(key)
+            return m
+
+    return BoardEngine
+
+
+_ENGINE = []
+
+
+def _BoardEngine(ckt, board):
+    if not _ENGINE:
+        _ENGINE.append(_board_engine_class())
+    return _ENGINE[0](ckt, board)

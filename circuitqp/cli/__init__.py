@@ -30,6 +30,7 @@ COMMANDS = {
     "report": _Entry("circuitqp.cli.report", "Monte Carlo accuracy, settling and stability report; error model"),
     "sweep": _Entry("circuitqp.cli.sweep", "Fig. 5 flights swept over loop rate and analog error level"),
     "montecarlo": _Entry("circuitqp.cli.montecarlo", "one Monte Carlo sweep of circuit variations (JSONL)"),
+    "validate-model": _Entry("circuitqp.cli.validate_model", "boards in the loop vs the fitted error model"),
 }
 
 

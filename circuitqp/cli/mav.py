@@ -1,10 +1,13 @@
 """``circuitqp mav``: fly the Fig. 5 scenario with a chosen loop rate and QP backend.
 
     circuitqp mav --rate HZ --backend NAME --out DIR [--duration S] [--seed N] [--sigma-pct P] [--bias-pct P]
-                  [--error-model FILE] [--budget-ms MS] [--log-every N] [--compare]
+                  [--error-model FILE] [--budget-ms MS] [--log-every N] [--compare] [--rounds K]
     circuitqp mav --rate HZ --backend analog-circuit --boards N [--seed S] --out DIR [--duration S]
 
 With ``--backend analog-circuit`` the fixed board (circuitqp.board) is in the loop and ``--seed`` draws its parts.
+``--rounds K`` (analog-model, analog-circuit; default 0) adds K refinement rounds per control step
+(circuitqp.control.rounds: residual problem on the same array, scaled to the full range), each charged to the
+timing budget as one DAC write + one settling window + one ADC read; a --rate the budget does not fit is refused.
 ``--boards N`` flies N boards (seeds from ``--seed``), one flight per dask task, and writes DIR/boards.json (one
 summary per board) instead of the single-flight files.
 
@@ -46,6 +49,9 @@ class Mav(Command):
         p.add_argument("--log-every", type=O.count, default=1, help="write every N-th attitude tick to the CSVs")
         p.add_argument("--boards", type=O.count, default=None,
                        help="analog-circuit: fly N boards (seeds derived from --seed), one flight per dask task")
+        p.add_argument("--rounds", type=O.nonneg_int, default=0,
+                       help="extra refinement rounds per control step (analog-model, analog-circuit; default 0), "
+                            "each charged to the budget as DAC write + settling + ADC read")
         p.add_argument("--compare", action="store_true",
                        help="also fly 100 Hz digital and 1000 Hz analog-model and draw them in distance.png")
 
@@ -62,6 +68,16 @@ class Mav(Command):
             raise InputError(f"--boards applies to --backend analog-circuit, not {args.backend!r}")
         if args.boards is not None and args.compare:
             raise InputError("--boards and --compare cannot be combined")
+        if args.rounds:
+            from circuitqp.control.flight import ROUND_BACKENDS
+            if args.backend not in ROUND_BACKENDS:
+                raise InputError(f"--rounds applies to --backend {' or '.join(ROUND_BACKENDS)}, "
+                                 f"not {args.backend!r}")
+            if args.boards is not None:
+                raise InputError("--rounds and --boards cannot be combined (fleet flights fly one-shot boards)")
+            if args.budget_ms is not None:
+                raise InputError("--rounds and --budget-ms cannot be combined (--budget-ms replaces the budget "
+                                 "the rounds are charged to)")
         check_output_dir(args.out, "--out")
 
     def run(self, args):
@@ -71,12 +87,18 @@ class Mav(Command):
         from circuitqp.control.outputs import write_outputs
         res, compare = fly_with_comparison(args.rate, args.backend, compare=args.compare, duration=args.duration,
                                            seed=args.seed, sigma_pct=args.sigma_pct, bias_pct=args.bias_pct,
-                                           budget_ms=args.budget_ms, error_model=args.error_model)
+                                           budget_ms=args.budget_ms, error_model=args.error_model,
+                                           rounds=args.rounds)
         s = res.summary
-        title = f"{args.rate:g} Hz, {args.backend}: collisions {s['collisions']}, min B {s['min_barrier']:.3g}"
+        rtxt = f" + {args.rounds} rounds" if args.rounds else ""
+        title = (f"{args.rate:g} Hz, {args.backend}{rtxt}: collisions {s['collisions']}, "
+                 f"min B {s['min_barrier']:.3g}")
         write_outputs(res, args.out, s, title=title, every=args.log_every, compare=compare)
         short = {k: s[k] for k in ("collisions", "collision_phases", "min_barrier", "tracking_rms_m",
                                    "real_time_factor")}
+        if args.rounds:
+            short["rounds"] = s["rounds"]
+            short["budget_ms"] = s["budget_breakdown_s"]["total"] * 1e3
         print(json.dumps(short))
         return 0
 

@@ -141,7 +141,7 @@ def check_input_file(path: str, option: str = "input") -> None:
 
 # ------------------------------------------------------------------------------------------------ board deck
 def add_board_options(p: argparse.ArgumentParser) -> None:
-    """``synth --realization opamp`` options: the realistic board's deck (circuitqp.realize_deck)."""
+    """``synth --realization opamp`` options: the realistic board's deck (circuitqp.board.deck)."""
     g = p.add_argument_group("board deck (--realization opamp)")
     g.add_argument("--realization", choices=["ideal", "opamp"], default="ideal",
                    help="ideal array (default) or the op-amp board: NICs, superdiodes, parasitics")
@@ -174,7 +174,7 @@ def check_board_options(args) -> None:
     if not opamp:
         return
     from circuitqp.devices.opamp import PARTS
-    from circuitqp.realize_deck import check_include_path, check_subckt_name
+    from circuitqp.board.deck import check_include_path, check_subckt_name
     if args.part is not None and args.part.upper() not in PARTS:
         raise InputError(f"--part {args.part!r}: known op-amps {', '.join(sorted(PARTS))}")
     if args.board_tol is not None and args.board_seed is None:

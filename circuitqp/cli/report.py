@@ -18,7 +18,7 @@ class Report(Command):
         return report.__doc__
 
     def add_arguments(self, p):
-        from circuitqp.analysis.report import COUPLING_PF, DIGIPOT_BITS, PART_ORDER, TOLERANCES
+        from circuitqp.analysis.report import COUPLING_PF, DIGIPOT_BITS, NIC_DESIGNS, PART_ORDER, TOLERANCES
         pct = O.number(0.0, unit="%")
         p.add_argument("problem", help="QP file (.json .mat .qps .mps)")
         p.add_argument("--samples", type=O.number(4, integer=True), default=1000,
@@ -29,16 +29,21 @@ class Report(Command):
         p.add_argument("--workers", type=O.count, default=None, help="local workers (>= 1; default: one per core)")
         p.add_argument("--seed", type=O.seed, default=0)
         p.add_argument("--tolerance", type=pct, default=1.0, help="resistor tolerance of the main sweep (%%)")
-        p.add_argument("--nic-margin", type=O.finite, default=-0.01,
-                       help="NIC conductance margin (fraction; < 0: NICs stronger than the stars). Default -0.01: "
-                            "weaker NICs (> 0) make the op-amp realization unstable, see docs/report.md")
+        p.add_argument("--nic-design", choices=sorted(NIC_DESIGNS), default="previous",
+                       help="board NIC design: 'previous' (default: OPA2365, 1 nF across R2, --nic-margin -0.01) or "
+                            "'reference' (circuitqp.realize.REFERENCE: ADA4807, auto compensation across each set "
+                            "resistor, no blanket margin; not yet stable on every sample of this array, see "
+                            "docs/report.md)")
+        p.add_argument("--nic-margin", type=O.finite, default=None,
+                       help="DC-sweep NIC conductance margin (fraction; < 0: NICs stronger than the stars). Default: "
+                            "the --nic-design's (0 for reference, -0.01 for previous)")
         p.add_argument("--input-spread", type=O.nonnegative, default=0.1, help="relative spread of the row inputs")
         p.add_argument("--budget", type=O.positive, default=1.0, help="error budget: RMS %% of the output range")
         p.add_argument("--latency-budget", type=O.seconds, default=None,
                        help="settling-time budget (s) for the part choice")
         p.add_argument("--settling-samples", type=O.nonneg_int, default=8,
                        help="dynamic evaluations (op-amp realization, stability, settling) in the main sweep; 0 = off")
-        p.add_argument("--part", default="OPA2365", help="op-amp of the main sweep")
+        p.add_argument("--part", default=None, help="op-amp of the main sweep (default: the --nic-design's)")
         p.add_argument("--parts", default=",".join(PART_ORDER), help="op-amps compared (comma-separated)")
         p.add_argument("--part-order", default=",".join(PART_ORDER), help="parts from cheapest to dearest")
         p.add_argument("--gbw-spread", type=pct, default=20.0, help="op-amp GBW spread (%%, uniform)")
@@ -59,6 +64,16 @@ class Report(Command):
         p.add_argument("--digipot-rows", default=None, help="digipot rows (comma-separated; default: state-dependent)")
         p.add_argument("--coupling-pf", default=",".join(f"{c:g}" for c in COUPLING_PF), help="coupling sweep (pF)")
         p.add_argument("--no-progress", action="store_true")
+        p.add_argument("--no-error-budget", dest="error_budget", action="store_false",
+                       help="skip the error budget by source (each source alone, then all together)")
+        p.add_argument("--budget-digipot-bits", type=O.number(1, 32, integer=True), default=8,
+                       help="digipot resolution of the error budget's digipot row (bits, default 8)")
+        p.add_argument("--budget-crosstalk-pf", type=O.number(0.0, unit="pF"), default=2.0,
+                       help="coupling capacitance of the error budget's crosstalk row (pF, default 2)")
+        p.add_argument("--budget-sources", default=None,
+                       help="error-budget sources to run (comma-separated; default all): resistor tolerance, NIC "
+                            "mismatch and margin, digipot resolution, DAC quantization, ADC quantization, op-amp "
+                            "offset, op-amp GBW, supply rails, crosstalk")
 
     def check(self, args):
         from circuitqp.analysis.report import ReportConfig, _check_args

@@ -1,7 +1,7 @@
 """``circuitqp solve PROBLEM [--engine ideal|native|ngspice] [--json]``: the circuit's answer, its certificate and
 the reference. Exit 4 when the answer fails its certificate (condition and row on stderr).
 
-``--rounds K [--rho R] [--board-seed S --tolerance PCT]``: hybrid iterative refinement (:func:`circuitqp.refine.refine`,
+``--rounds K [--rho R] [--board-seed S --tolerance PCT] [--accelerate anderson|none]``: hybrid iterative refinement (:func:`circuitqp.refine.refine`,
 docs/refinement.md) on one fixed circuit: round 0 as the one-shot solve, then K rounds that change only the row
 sources (DAC values); a singular H is realized as H + rho I and the rounds are proximal steps. ``--json`` lists
 every round (rel_error, certificate, scale, modelled DAC + settling + ADC time); the last round's certificate
@@ -35,6 +35,9 @@ class Solve(Command):
         g.add_argument("--board-seed", type=O.seed, default=None, help="draw the board's part values once")
         g.add_argument("--tolerance", type=O.number(0.0, 50.0, unit="%"), default=0.0,
                        help="resistor tolerance of the drawn board (%%)")
+        g.add_argument("--accelerate", choices=["anderson", "none"], default=None,
+                       help="combine the rounds of one diode state by a tiny least-squares (Krylov/Anderson, "
+                            "default) or take each round's correction alone (none)")
         p.add_argument("--json", action="store_true", help="print the result (with its certificate) as JSON")
         O.add_timeout(p, 60.0)
         O.add_synth_options(p)
@@ -44,7 +47,7 @@ class Solve(Command):
         O.check_synth_options(args)
         refining = args.rounds is not None
         for opt, val, unset in (("--rho", args.rho, None), ("--board-seed", args.board_seed, None),
-                                ("--tolerance", args.tolerance, 0.0)):
+                                ("--tolerance", args.tolerance, 0.0), ("--accelerate", args.accelerate, None)):
             if val != unset and not refining:
                 raise InputError(f"{opt} applies with --rounds K (hybrid refinement)")
         if refining and args.regularize:
@@ -92,7 +95,8 @@ class Solve(Command):
         kw = O.synth_kwargs(args)
         board = board_variations(args.tolerance) if (args.tolerance or args.board_seed is not None) else None
         res = refine(load_problem(args.problem), engine=args.engine, rounds=args.rounds, rho=args.rho, board=board,
-                     board_seed=args.board_seed, timeout=args.timeout, config=kw["config"], hessian=args.hessian)
+                     board_seed=args.board_seed, timeout=args.timeout, config=kw["config"], hessian=args.hessian,
+                     accelerate=args.accelerate or "anderson")
         last = res.rounds[-1]
         if args.json:
             print(json.dumps(res.as_dict()))
@@ -101,7 +105,8 @@ class Solve(Command):
                   f"{res.analog_time_s * 1e3:.3g} ms{'; stopped: ' + res.stopped if res.stopped else ''}")
             for r in res.rounds:
                 print(f"  round {r.k}: rel_error {r.rel_error if r.rel_error is None else f'{r.rel_error:.3g}'}, "
-                      f"KKT {r.kkt:.3g}, scale {r.scale:.3g}, {r.time.get('total', float('nan')) * 1e6:.4g} us")
+                      f"KKT {r.kkt:.3g}, scale {r.scale:.3g}, {r.time.get('total', float('nan')) * 1e6:.4g} us, "
+                      f"{r.mode}")
             print(f"x = {np.array2string(np.asarray(res.x), precision=8)}")
         enforce(last.certificate)
         return 0

@@ -5,7 +5,7 @@
 NICs (and superdiodes), the REFERENCE NIC design and parasitics — the circuit ``circuitqp transient`` simulates —
 with the op-amp macro-model as a ``.subckt`` (or the vendor model from ``.include FILE``), reference designators of
 the KiCad board (``circuitqp kicad``), and part tolerances drawn once with ``--board-seed`` (see
-:mod:`circuitqp.realize_deck` and docs/netlists.md, "Board deck"). Runnable by stock ``ngspice -b``.
+:mod:`circuitqp.board.deck` and docs/netlists.md, "Board deck"). Runnable by stock ``ngspice -b``.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ class Synth(Command):
 
         from circuitqp.fileio import atomic_write_many
         from circuitqp.netlist.ir import readout_path
-        from circuitqp.realize_deck import board_deck, board_netlist
+        from circuitqp.board.deck import board_deck, board_netlist
         nl = board_netlist(design.netlist, part=(args.part or "OPA2365").upper(), diodes=args.diodes or "keep",
                            board_seed=args.board_seed, tolerance_pct=1.0 if args.board_tol is None else args.board_tol,
                            from_rest=args.from_rest)

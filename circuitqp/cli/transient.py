@@ -45,7 +45,9 @@ class Transient(Command):
         p.add_argument("--c-row", type=farad, default=None, help="parasitic C on row nets (F)")
         p.add_argument("--c-nic", type=farad, default=None, help="parasitic C on NIC nets (F)")
         p.add_argument("--step", type=O.seconds, default=None, help="output step (s); netlist: overrides .tran")
-        p.add_argument("--stop", type=O.seconds, default=None, help="stop time (s); netlist: overrides .tran")
+        p.add_argument("--stop", type=O.seconds, default=None, help="stop time (s); netlist: overrides .tran; QP input: default automatic "
+                       "(10 time constants of the slowest settled mode, >= 2 ms op-amp / 10 us ideal, <= 10 s; "
+                       "doubled up to twice until settled)")
         O.add_timeout(p, 120.0)
         p.add_argument("--json", action="store_true", help="print the result as JSON")
         p.add_argument("--max-points", type=O.number(2, integer=True), default=None,

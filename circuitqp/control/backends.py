@@ -174,13 +174,18 @@ class DigitalBackend(QPBackend):
 class AnalogModelBackend(QPBackend):
     """Exact steady state + the default analog error model (module docstring). ``ranges`` (3,) [m/s^2] is the
     output range of each mu_qp channel (the acceleration-box width); ``exact`` chooses the exact solver
-    ("fast" = :func:`solve_diag_qp`, "casadi" = :class:`DigitalBackend`)."""
+    ("fast" = :func:`solve_diag_qp`, "casadi" = :class:`DigitalBackend`). ``check_tol`` (m/s^2): the MCU's
+    answer check of the board (:class:`BoardCircuitBackend`): a row or bound violated by more than it (rows
+    scaled to unit mu_qp gradient) makes the status "infeasible" (the loop's fallback); None = no check."""
 
     name = "analog-model"
 
     def __init__(self, ranges, sigma_pct: float = 1.0, bias_pct=0.0, latency_s: float = 0.0, seed: int = 0,
-                 exact: str = "fast", cov=None, source: str | None = None):
+                 exact: str = "fast", cov=None, source: str | None = None, check_tol: float | None = None):
         ranges = np.asarray(ranges, float).reshape(-1)
+        if check_tol is not None and not (np.isfinite(check_tol) and check_tol > 0):
+            raise InputError(f"analog-model: check_tol = {check_tol!r} must be > 0 m/s^2 (or None: no check)")
+        self.check_tol = None if check_tol is None else float(check_tol)
         if ranges.size != 3 or np.any(~np.isfinite(ranges)) or np.any(ranges <= 0):
             raise InputError(f"analog-model: ranges must be 3 positive numbers [m/s^2], got {ranges.tolist()}")
         if not (np.isfinite(sigma_pct) and sigma_pct >= 0):
@@ -209,11 +214,14 @@ class AnalogModelBackend(QPBackend):
         self._rng = np.random.default_rng(seed)
         self._exact = ExactBackend() if exact == "fast" else DigitalBackend()
         self.exact = exact
+        self._sampler = None          # set by from_model: a fitted model's per-flight ErrorSampler
+        self.terms = None
 
     def describe(self) -> dict:
         return {"name": self.name, "sigma_pct": self.sigma_pct, "bias_pct": self.bias_pct.tolist(),
                 "ranges": self.ranges.tolist(), "latency_s": self.latency_s, "seed": self.seed, "exact": self.exact,
-                "cov": None if self.cov is None else self.cov.tolist(), "error_model": self.source}
+                "cov": None if self.cov is None else self.cov.tolist(), "error_model": self.source,
+                "terms": None if self.terms is None else list(self.terms)}
 
     @classmethod
     def from_error_model(cls, path, outputs=(0, 1, 2), seed: int = 0, exact: str = "fast",
@@ -221,9 +229,14 @@ class AnalogModelBackend(QPBackend):
         """Backend drawing its error from a fitted error model (JSON written by ``circuitqp report``,
         :class:`circuitqp.errormodel.ErrorModel`): bias (m/s^2) and the full noise covariance of the
         three mu_qp outputs ``outputs`` (indices into the model's outputs), latency = its settling-time p95 (s)
-        unless ``latency_s`` is given. ``ranges`` are the model's output ranges."""
+        unless ``latency_s`` is given. ``ranges`` are the model's output ranges. A file with structured terms
+        (fitted from closed-loop flights) goes through :meth:`from_model` with all its terms."""
         from circuitqp.errormodel import ErrorModel
         m = ErrorModel.load(str(path))
+        if m.structure is not None:
+            be = cls.from_model(m, outputs, seed, exact, latency_s)
+            be.source = str(path)
+            return be
         idx = list(outputs)
         if len(idx) != 3 or max(idx) >= m.n or min(idx) < 0:
             raise InputError(f"error model {path}: outputs {idx} must be 3 indices below {m.n}")
@@ -234,15 +247,73 @@ class AnalogModelBackend(QPBackend):
         return cls(ranges=r, sigma_pct=0.0, bias_pct=p["bias_pct"], latency_s=lat, seed=seed, exact=exact,
                    cov=cov, source=str(path))
 
+    @classmethod
+    def from_model(cls, model, outputs=(0, 1, 2), seed: int = 0, exact: str = "fast", latency_s: float | None = None,
+                   terms=None, check_tol: float | None = None) -> "AnalogModelBackend":
+        """Backend drawing every step's error from a fitted :class:`circuitqp.errormodel.ErrorModel` (or its JSON
+        file) through its per-flight :class:`circuitqp.errormodel.ErrorSampler` seeded by ``seed``: with a
+        structured model (``model.structure``, fitted from closed-loop flights) the error is state-dependent
+        (bias + gain x_ref where the exact output is active), carries a per-board bias/gain drawn once per flight
+        and AR(1)-correlated residuals; ``terms`` picks them (subset of ``errormodel.TERMS``; "iid" = the
+        unstructured bias + gain x_ref + N(0, cov) per step, also the behaviour for a model without structure).
+        ``outputs``: the model's 3 mu_qp outputs; latency = its settling-time p95 unless ``latency_s``;
+        ``check_tol``: the MCU's answer check (class docstring)."""
+        from circuitqp.errormodel import ErrorModel
+        src = None
+        if not isinstance(model, ErrorModel):
+            src = str(model)
+            model = ErrorModel.load(src)
+        idx = list(outputs)
+        if len(idx) != 3 or max(idx) >= model.n or min(idx) < 0:
+            raise InputError(f"error model {src or ''}: outputs {idx} must be 3 indices below {model.n}")
+        if idx != list(range(model.n)):
+            model = _sub_model(model, idx)
+        p = model.backend_params((0, 1, 2))
+        lat = p["latency_s"] if latency_s is None else latency_s
+        be = cls(ranges=p["ranges"], sigma_pct=0.0, bias_pct=p["bias_pct"], latency_s=lat, seed=seed, exact=exact,
+                 cov=model.cov, source=src, check_tol=check_tol)
+        be._sampler = model.sampler(be._rng, terms)
+        be.terms = be._sampler.terms if model.structure is not None else ("iid",)
+        return be
+
     def solve(self, qp) -> BackendResult:
         t0 = time.perf_counter()
         r = self._exact.solve(qp)
         x = r.x.copy()
-        z = self._rng.standard_normal(3)
-        err = self._bias + (self._sigma * z if self._chol is None else self._chol @ z)
+        if self._sampler is not None:
+            err = self._sampler.draw(x[:3])
+        else:
+            z = self._rng.standard_normal(3)
+            err = self._bias + (self._sigma * z if self._chol is None else self._chol @ z)
         x[:3] += err
-        info = dict(r.info, error=err, wall_s=time.perf_counter() - t0)
+        info = dict(r.info, error=err, wall_s=time.perf_counter() - t0, x_qp_exact=r.x,
+                    exact_status=r.info.get("status"))
+        if self.check_tol is not None and info.get("status") == "optimal":
+            h, f, A, b, lb, ub = _dense(qp)
+            nrm = np.sqrt(np.einsum("ij,ij->i", A[:, :3], A[:, :3]))
+            viol = max(float(np.max((A @ x - b) / np.where(nrm > 0, nrm, 1.0), initial=-np.inf)),
+                       float(np.max(x - ub, initial=-np.inf)), float(np.max(lb - x, initial=-np.inf)))
+            info["violation"] = viol
+            if viol > self.check_tol:
+                info["status"] = "infeasible"
         return BackendResult(x=x, latency_s=self.latency_s, info=info)
+
+
+def _sub_model(m, idx):
+    """The error model restricted to outputs ``idx`` (structure included)."""
+    from circuitqp.errormodel import ErrorModel
+    ix = np.ix_(idx, idx)
+    st = None
+    if m.structure is not None:
+        st = {k: (np.asarray(v)[idx].tolist() if isinstance(v, list) and len(v) == m.n and k != "cov" else v)
+              for k, v in m.structure.items()}
+        st["cov"] = np.asarray(m.structure["cov"], float)[ix].tolist()
+        if isinstance(st.get("saturation"), dict):
+            st["saturation"] = {k: ([v[i] for i in idx] if isinstance(v, list) and len(v) == m.n else v)
+                                for k, v in st["saturation"].items()}
+    return ErrorModel(m.bias[idx], m.gain[idx], np.asarray(m.cov, float)[ix], m.gain_identifiable[idx], m.samples,
+                      m.valid_fraction, None if m.out_range is None else m.out_range[idx], m.settling_time_s,
+                      m.provenance, {}, m.dynamic, st)
 
 
 class AnalogIdealBackend(QPBackend):
@@ -376,6 +447,7 @@ class BoardCircuitBackend(QPBackend):
         return h, A, b
 
     def solve(self, qp) -> BackendResult:
+        from circuitqp.board.kernels import row_violation
         t0 = time.perf_counter()
         h, A, b = self._rows(qp)
         prog = self.board.program(h, A, b)
@@ -387,9 +459,7 @@ class BoardCircuitBackend(QPBackend):
         x = np.asarray(r["x"], float)
         # the MCU's check of the answer (the board cannot say "infeasible"): the largest row violation, each row
         # scaled to a unit mu_qp gradient (m/s^2); above check_tol the loop takes its documented fallback
-        nrm = np.linalg.norm(A[:, :3], axis=1)
-        nrm = np.where(nrm > 0, nrm, 1.0)
-        viol = float(np.max((A @ x - b) / nrm))
+        viol = float(row_violation(A, b, x, 3))
         status = "optimal" if r["stable"] else "unstable"
         if status == "optimal" and viol > self.check_tol:
             status = "infeasible"

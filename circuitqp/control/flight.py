@@ -13,19 +13,61 @@ from circuitqp.errors import InputError
 
 #: The comparison flights of ``--compare``: (rate Hz, backend).
 COMPARE = ((100.0, "digital"), (1000.0, "analog-model"))
+#: Backends that take ``--rounds`` K > 0.
+ROUND_BACKENDS = ("analog-model", "analog-circuit")
+
+
+class _RoundStats:
+    """Passes solves to a RefinedBackend and counts its rounds (accepted / rejected, scale factors)."""
+
+    def __init__(self, be):
+        self.be, self.name, self.latency_s = be, be.name, be.latency_s
+        self.steps = self.accepted = self.rejected = 0
+        self.sigmas = []
+        self.reasons = {}
+
+    def solve(self, qp):
+        r = self.be.solve(qp)
+        self.steps += 1
+        for e in r.info.get("rounds", ()):
+            if e["accepted"]:
+                self.accepted += 1
+                self.sigmas.append(e["sigma"])
+            else:
+                self.rejected += 1
+                self.reasons[e.get("rejected", "?")] = self.reasons.get(e.get("rejected", "?"), 0) + 1
+        return r
+
+    def describe(self) -> dict:
+        return self.be.describe()
+
+    def summary(self) -> dict:
+        import numpy as np
+        sg = np.asarray(self.sigmas, float)
+        return {"extra_rounds": self.be.rounds, "steps": self.steps, "rounds_accepted": self.accepted,
+                "rounds_rejected": self.rejected, "rejected_why": self.reasons,
+                "sigma_median": float(np.median(sg)) if sg.size else None,
+                "sigma_min": float(sg.min()) if sg.size else None}
 
 
 def fly(rate: float, backend: str, duration: float | None = None, seed: int = 0, sigma_pct: float = 1.0,
-        bias_pct: float = 0.0, budget_ms: float | None = None, error_model: str | None = None):
+        bias_pct: float = 0.0, budget_ms: float | None = None, error_model: str | None = None, rounds: int = 0):
     """Fly the Fig. 5 scenario at ``rate`` Hz with QP ``backend`` (digital, analog-model, analog-ideal,
     analog-circuit) for ``duration`` s (default the scenario's 10 s). analog-model: Gaussian error ``sigma_pct``
     and bias ``bias_pct`` (% of each output's range) seeded by ``seed``, or drawn from a fitted ``error_model``
-    file. ``budget_ms`` overrides the timing model's computation budget (ms). Returns the SimResult with
-    ``summary["budget_breakdown_s"]``, ``["backend"]``, ``["seed"]``. Raises InputError naming the option."""
+    file. ``budget_ms`` overrides the timing model's computation budget (ms). ``rounds`` K >= 0: extra
+    refinement rounds per step (:mod:`circuitqp.control.rounds`; analog-model and analog-circuit only), charged
+    to the timing budget (K x (DAC + settling + ADC + residual arithmetic)); 0 = the backend alone. Returns the
+    SimResult with ``summary["budget_breakdown_s"]``, ``["backend"]``, ``["seed"]`` (and ``["rounds"]`` for
+    K > 0). Raises InputError naming the option."""
     from circuitqp.control.backends import BACKENDS, make_backend
     from circuitqp.control.crazyflie import accel_bounds
     from circuitqp.control.scenario import fig5_scenario, simulate
+    from circuitqp.control.rounds import check_rounds
     from circuitqp.control.timing import TimingModel, format_budget
+    rounds = check_rounds(rounds)
+    if rounds and backend not in ROUND_BACKENDS:
+        raise InputError(f"--rounds applies to --backend {' or '.join(ROUND_BACKENDS)}, not {backend!r}")
     if not (math.isfinite(rate) and rate > 0):
         raise InputError(f"--rate {rate!r}: must be > 0 Hz")
     if backend not in BACKENDS:
@@ -45,7 +87,8 @@ def fly(rate: float, backend: str, duration: float | None = None, seed: int = 0,
         be = make_backend(backend, ranges=bnd.mu_max - bnd.mu_min, sigma_pct=sigma_pct, bias_pct=bias_pct,
                           seed=seed, n_obstacles=sc.obstacles.shape[0])
     tm = TimingModel(n_obstacles=sc.obstacles.shape[0],
-                     extra_latency_s=getattr(be, "latency_s", 0.0) if backend != "digital" else 0.0)
+                     extra_latency_s=getattr(be, "latency_s", 0.0) if backend != "digital" else 0.0,
+                     refine_rounds=rounds)
     if budget_ms is not None:
         if not (budget_ms >= 0 and math.isfinite(budget_ms)):
             raise InputError(f"--budget-ms {budget_ms!r}: must be >= 0")
@@ -55,7 +98,14 @@ def fly(rate: float, backend: str, duration: float | None = None, seed: int = 0,
                              f"{format_budget(b)}")
     else:
         b = tm.check_rate(rate, backend)
-    res = simulate(sc, rate, be, b["total"])
+    if rounds:
+        from circuitqp.control.rounds import RefinedBackend
+        be = RefinedBackend(be, rounds)
+        stats = _RoundStats(be)
+        res = simulate(sc, rate, stats, b["total"])
+        res.summary["rounds"] = stats.summary()
+    else:
+        res = simulate(sc, rate, be, b["total"])
     res.summary["budget_breakdown_s"] = b
     res.summary["backend"] = be.describe()
     res.summary["seed"] = seed
@@ -70,7 +120,7 @@ def fly_with_comparison(rate: float, backend: str, compare: bool = False, **kw):
     res = fly(rate, backend, **kw)
     others = []
     if compare:
-        kw2 = {k: v for k, v in kw.items() if k not in ("budget_ms", "error_model")}
+        kw2 = {k: v for k, v in kw.items() if k not in ("budget_ms", "error_model", "rounds")}
         for r2, bk in COMPARE:
             if (r2, bk) != (float(rate), backend):
                 others.append((fly(r2, bk, **kw2), f"{r2:g} Hz {bk}"))

@@ -22,12 +22,25 @@ Hybrid (digital arithmetic + analog QP):
 * t_adc: the STM32F405's 12-bit ADC at 36 MHz ADCCLK, 15 cycles conversion + 3 cycles sampling per channel = 0.5 us
   per output read (mu_qp, 3 channels by default).
 
+Refinement rounds (``refine_rounds`` K, :mod:`circuitqp.control.rounds`): every extra round re-solves the residual
+problem on the same array (same digipot codes), so it costs one DAC write of every row source, one settling window
+and one ADC read, each counted once per round, plus the MCU arithmetic that forms the residual problem
+(:func:`refine_round_ops`) and the backend's ``extra_latency_s``; they appear as ``round_dac``, ``round_settle``,
+``round_adc``, ``round_arithmetic`` (and ``round_extra_latency``) in the breakdown, each already multiplied by K.
+
 The control computation delay is applied in the loop: a command computed from the measurement at t_k takes effect
 at t_k + budget. A loop period shorter than the budget is refused (InputError with the breakdown).
+
+The board's own budget (datasheet interface times of its parts + its simulated settling, Table I from the board:
+:func:`interface_times`, :func:`hybrid_budget`, :func:`table_i_board`, :func:`table_i_from_board`) lives here too;
+:mod:`circuitqp.control.board_timing` re-exports it under its old names (this module imports nothing from that one,
+so the two no longer form an import cycle).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, asdict
+
+import numpy as np
 
 from circuitqp.errors import InputError
 
@@ -66,6 +79,18 @@ def circuit_param_ops(n_rows: int, n_vars: int = 4) -> dict:
     return {"mac": n_rows * cols, "div": n_rows * (cols + 2)}
 
 
+def refine_round_ops(n_rows: int, n_vars: int = 4) -> dict:
+    """Operations of one refinement round's residual problem (:mod:`circuitqp.control.rounds`) for ``n_rows``
+    constraint rows (bounds included) and ``n_vars`` variables: slacks G x, the multiplier estimate (NNLS on at
+    most n_vars active rows: ~2 n^3), the shifted linear term and right-hand sides G u, the range prediction
+    (an n x n least-squares solve, ~n^3) and the DAC values (one multiply-add and one division per row), the
+    correction x + e / sigma - u. Upper bounds of the counts, not a profile."""
+    m, n = int(n_rows), int(n_vars)
+    mac = 3 * m * n + 3 * n ** 3 + m + 3 * n
+    div = m + 3 * n
+    return {"mac": mac, "div": div}
+
+
 @dataclass(frozen=True)
 class TimingModel:
     """Budget parameters [s, Hz]; see the module docstring. ``settle_s`` None = the default that makes the
@@ -83,6 +108,12 @@ class TimingModel:
     settle_s: float | None = None
     extra_latency_s: float = 0.0
     n_obstacles: int = 4
+    refine_rounds: int = 0
+
+    def __post_init__(self):
+        k = self.refine_rounds
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
+            raise InputError(f"--rounds {k!r}: must be an integer >= 0")
 
     def _ops_time(self, ops: dict) -> float:
         return (ops["mac"] * self.mcu.cycles_mac + ops["div"] * self.mcu.cycles_div) / self.mcu.f_clk
@@ -117,12 +148,27 @@ class TimingModel:
         fixed = TimingModel(n_obstacles=self.n_obstacles)._hybrid_fixed()
         return PAPER_HYBRID_S - sum(fixed.values())
 
+    def round_parts(self) -> dict:
+        """One extra refinement round [s]: DAC write of every row source, one settling window, one ADC read (each
+        once), the residual arithmetic (:func:`refine_round_ops`) and the backend's extra latency."""
+        rows, _, outs = self.array_size()
+        out = {"round_dac": rows * (self.dac_bits_per_frame / self.spi_hz + self.spi_gap_s),
+               "round_settle": self.default_settle_s() if self.settle_s is None else self.settle_s,
+               "round_adc": outs * self.adc_s_per_channel,
+               "round_arithmetic": self._ops_time(refine_round_ops(rows, 4))}
+        if self.extra_latency_s:
+            out["round_extra_latency"] = self.extra_latency_s
+        return out
+
     def hybrid(self) -> dict:
-        """Breakdown of the hybrid step [s]."""
+        """Breakdown of the hybrid step [s] (with ``refine_rounds`` K > 0: plus K x :meth:`round_parts`)."""
         parts = self._hybrid_fixed()
         parts["settle"] = self.default_settle_s() if self.settle_s is None else self.settle_s
         if self.extra_latency_s:
             parts["extra_latency"] = self.extra_latency_s
+        if self.refine_rounds:
+            for k, v in self.round_parts().items():
+                parts[k] = self.refine_rounds * v
         parts["total"] = sum(parts.values())
         return parts
 
@@ -142,13 +188,23 @@ class TimingModel:
             raise InputError(f"--rate {rate_hz}: must be > 0 Hz")
         period = 1.0 / rate_hz
         if b["total"] > period * (1 + 1e-12):
+            extra = (f" with {self.refine_rounds} extra refinement round(s)" if self.refine_rounds and
+                     backend != "digital" else "")
             raise InputError(f"--rate {rate_hz:g} Hz (period {period * 1e3:.3f} ms) is faster than the {backend} "
-                             f"budget supports: {format_budget(b)}; max rate {1.0 / b['total']:.1f} Hz")
+                             f"budget{extra} supports: {format_budget(b)}; max rate {1.0 / b['total']:.1f} Hz "
+                             f"(largest standard rate {_std_rate_text(b)})")
         return b
 
     def to_dict(self) -> dict:
         """Parameters, JSON-ready."""
         return asdict(self)
+
+
+def _std_rate_text(b: dict) -> str:
+    for r in STANDARD_RATES_HZ:
+        if 1.0 / r >= b["total"]:
+            return f"{r:g} Hz"
+    return "none"
 
 
 def format_budget(b: dict) -> str:
@@ -180,10 +236,103 @@ def table_i(model: TimingModel | None = None) -> list[dict]:
     return out
 
 
-def table_i_from_board(settling_s, config=None, quantile: float = 0.95) -> dict:
+# ------------------------------------------------------------------------------------------------ the board's budget
+CS_GAP_S = 50e-9
+
+
+@dataclass(frozen=True)
+class InterfaceTimes:
+    """Per-step digital and interface times [s] of one board (settling excluded)."""
+
+    arithmetic: float
+    circuit_params: float
+    digipot_per_write: float
+    dac: float
+    adc: float
+    n_pots: int
+
+    def step_s(self, n_pots_written: int | None = None) -> float:
+        """Interface + arithmetic time [s] of a step that writes ``n_pots_written`` rheostats (all when None)."""
+        n = self.n_pots if n_pots_written is None else int(n_pots_written)
+        return self.arithmetic + self.circuit_params + n * self.digipot_per_write + self.dac + self.adc
+
+
+def interface_times(cfg=None, mcu: MCU | None = None, read_vars: int = 3) -> InterfaceTimes:
+    """:class:`InterfaceTimes` of a board design ``cfg`` (:class:`circuitqp.board.model.BoardConfig`, default
+    board when None): arithmetic and circuit parameters on the STM32F405; one 16-bit MCP4251 write per rheostat at
+    its SPI clock + 50 ns chip-select gap; one DAC7578 channel update per row source (I2C); two ADC channels
+    (z_j, zn_j) per read variable."""
+    from circuitqp.board.model import BoardConfig, dac_names, pot_names
+    cfg = cfg or BoardConfig()
+    mcu = mcu or MCU()
+
+    def ops_time(ops):
+        return (ops["mac"] * mcu.cycles_mac + ops["div"] * mcu.cycles_div) / mcu.f_clk
+
+    rows = cfg.n_rows
+    arith = ops_time(arithmetic_ops(cfg.n_obstacles))
+    params = ops_time(circuit_param_ops(rows))
+    per_pot = cfg.pot.bits_per_write / cfg.pot.spi_hz + CS_GAP_S
+    dac = len(dac_names(cfg)) * cfg.dac.clocks_per_channel / cfg.dac.i2c_hz
+    adc = 2 * read_vars * cfg.adc.s_per_channel
+    return InterfaceTimes(arith, params, per_pot, dac, adc, len(pot_names(cfg)))
+
+
+def hybrid_budget(settling_s, cfg=None, quantile: float = 0.95, pots_written: int | None = None,
+                  rounds: int = 0) -> dict:
+    """Breakdown [s] of the board's hybrid step from simulated settling times ``settling_s`` (array of s;
+    None/NaN entries = did not settle, counted as +inf so they push the quantile up): arithmetic, circuit_params,
+    digipot, dac, settle (the ``quantile`` of the settling times), adc, total. ``rounds`` K > 0 extra refinement
+    rounds add K x (dac + settle + adc + residual arithmetic) as ``round_*`` entries (no digipot writes: the
+    codes do not change between rounds)."""
+    if not 0 < quantile <= 1:
+        raise InputError(f"quantile {quantile!r}: must be in (0, 1]")
+    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 0:
+        raise InputError(f"rounds {rounds!r}: must be an integer >= 0")
+    ts = np.array([np.inf if v is None else float(v) for v in np.ravel(np.asarray(settling_s, dtype=object))])
+    if ts.size == 0:
+        raise InputError("hybrid_budget: no settling times given")
+    ts = np.where(np.isnan(ts), np.inf, ts)
+    it = interface_times(cfg)
+    n = it.n_pots if pots_written is None else int(pots_written)
+    settle = float(np.quantile(ts, quantile, method="higher"))
+    parts = {"arithmetic": it.arithmetic, "circuit_params": it.circuit_params,
+             "digipot": n * it.digipot_per_write, "dac": it.dac, "settle": settle, "adc": it.adc}
+    if rounds:
+        from circuitqp.board.model import BoardConfig
+        c = cfg or BoardConfig()
+        mcu = MCU()
+        ops = refine_round_ops(c.n_rows, 4)
+        parts.update(round_dac=rounds * it.dac, round_settle=rounds * settle, round_adc=rounds * it.adc,
+                     round_arithmetic=rounds * (ops["mac"] * mcu.cycles_mac + ops["div"] * mcu.cycles_div)
+                     / mcu.f_clk)
+    parts["total"] = sum(parts.values())
+    return parts
+
+
+def highest_safe_rate(budget: dict, rates=STANDARD_RATES_HZ) -> float | None:
+    """Largest standard loop rate [Hz] whose period holds the budget's total, or None."""
+    for r in rates:
+        if 1.0 / r >= budget["total"]:
+            return r
+    return None
+
+
+def table_i_board(settling_s, cfg=None, quantile: float = 0.95, rounds: int = 0) -> dict:
+    """Table I's hybrid row from the board simulation: time [ms], loop rate [Hz], max rate, breakdown [ms],
+    the paper's 0.6 ms for comparison (``rounds``: extra refinement rounds, :func:`hybrid_budget`)."""
+    b = hybrid_budget(settling_s, cfg, quantile, rounds=rounds)
+    fin = bool(np.isfinite(b["total"]))
+    return {"method": "Hybrid (board simulation)", "time_ms": b["total"] * 1e3 if fin else None,
+            "loop_hz": highest_safe_rate(b), "max_hz": 1.0 / b["total"] if fin else 0.0,
+            "breakdown_ms": {k: (v * 1e3 if np.isfinite(v) else None) for k, v in b.items()},
+            "paper_ms": PAPER_HYBRID_S * 1e3, "quantile": quantile, "rounds": int(rounds),
+            "note": None if fin else "the settling quantile did not settle within the sample instant"}
+
+
+def table_i_from_board(settling_s, config=None, quantile: float = 0.95, rounds: int = 0) -> dict:
     """Table I's hybrid row from a board simulation: ``settling_s`` (array of s, None/NaN = not settled) of the
     board (``circuitqp.board``, e.g. the per-step settling times of a flight), ``config`` its BoardConfig;
-    time [ms] = arithmetic + circuit parameters + digipot SPI + DAC I2C + the settling ``quantile`` + ADC, the
-    loop rate it supports and the paper's 0.6 ms (see :func:`circuitqp.control.board_timing.table_i_board`)."""
-    from circuitqp.control.board_timing import table_i_board
-    return table_i_board(settling_s, config, quantile)
+    time [ms] = arithmetic + circuit parameters + digipot SPI + DAC I2C + the settling ``quantile`` + ADC (+ the
+    ``rounds`` extra refinement rounds), the loop rate it supports and the paper's 0.6 ms (:func:`table_i_board`)."""
+    return table_i_board(settling_s, config, quantile, rounds=rounds)

@@ -11,14 +11,52 @@ from circuitqp.devices.base import Device, JacobianStamper, SetupContext, Stampe
 from circuitqp.devices.diode import IdealDiode, ShockleyDiode, diode_params
 from circuitqp.devices.linear import (VCCS, VCVS, Capacitor, CurrentSource, Inductor, Resistor,  # noqa: F401
                                       VoltageSource)
+from circuitqp.netlist.ir import KIND
 from circuitqp.netlist.waveforms import from_wave
 from circuitqp.errors import NetlistError
 
 NEAR_IDEAL_N = 0.05
 
 
+def _diode(c, netlist, diode, tstep, tstop, gmin):
+    if c.model not in netlist.models:
+        raise NetlistError(f"{c.name}: diode model {c.model!r} is not defined (.model {c.model} D(...))")
+    mtype, params = netlist.models[c.model]
+    if str(mtype).upper() != "D":
+        raise NetlistError(f"{c.name}: model {c.model} has type {mtype}, a diode needs type D")
+    try:
+        p = diode_params(params, c.model)
+    except NetlistError as exc:
+        raise NetlistError(f"{c.name}: {exc}") from None
+    ideal = diode == "ideal" or (diode == "auto" and p["N"] <= NEAR_IDEAL_N and p["RS"] == 0.0)
+    if ideal:
+        return IdealDiode(c.name, c.nodes)
+    return ShockleyDiode(c.name, c.nodes, p["IS"], p["N"], p["RS"], gmin=gmin)
+
+
+# device factories by the name in each kind's row of circuitqp.netlist.ir.KIND (KindSpec.device):
+# factory(component, netlist, diode, tstep, tstop, gmin) -> Device
+FACTORIES = {
+    "resistor": lambda c, *_: Resistor(c.name, c.nodes, c.value),
+    "capacitor": lambda c, *_: Capacitor(c.name, c.nodes, c.value),
+    "inductor": lambda c, *_: Inductor(c.name, c.nodes, c.value),
+    "voltage_source": lambda c, nl, d, tstep, tstop, g: VoltageSource(c.name, c.nodes,
+                                                                      from_wave(c.wave, c.value, tstep, tstop)),
+    "current_source": lambda c, nl, d, tstep, tstop, g: CurrentSource(c.name, c.nodes,
+                                                                      from_wave(c.wave, c.value, tstep, tstop)),
+    "vccs": lambda c, *_: VCCS(c.name, c.nodes, c.value),
+    "vcvs": lambda c, *_: VCVS(c.name, c.nodes, c.value),
+    "diode": _diode,
+}
+
+
+_NO_DEVICE = {"X": "subcircuit instances are not supported by the native engine; flatten the subcircuit "
+                   "(circuitqp.realize builds op-amp circuits from primitives)"}
+
+
 def build(netlist, diode: str = "auto", tstep: float = 1e-9, tstop: float = float("inf")) -> list:
-    """Devices for every component of ``netlist`` (circuitqp.netlist.ir.Netlist).
+    """Devices for every component of ``netlist`` (circuitqp.netlist.ir.Netlist), each made by the factory its
+    kind's row of :data:`circuitqp.netlist.ir.KIND` names (:data:`FACTORIES`).
 
     tstep/tstop (s) give SPICE's defaults for PULSE edges and width. Raises NetlistError for unsupported cards."""
     if diode not in ("auto", "ideal", "shockley"):
@@ -26,39 +64,8 @@ def build(netlist, diode: str = "auto", tstep: float = 1e-9, tstop: float = floa
     gmin = float(netlist.options.get("gmin", 1e-12)) if netlist.options else 1e-12
     out = []
     for c in netlist.components:
-        k = c.kind
-        if k == "R":
-            out.append(Resistor(c.name, c.nodes, c.value))
-        elif k == "C":
-            out.append(Capacitor(c.name, c.nodes, c.value))
-        elif k == "L":
-            out.append(Inductor(c.name, c.nodes, c.value))
-        elif k == "V":
-            out.append(VoltageSource(c.name, c.nodes, from_wave(c.wave, c.value, tstep, tstop)))
-        elif k == "I":
-            out.append(CurrentSource(c.name, c.nodes, from_wave(c.wave, c.value, tstep, tstop)))
-        elif k == "G":
-            out.append(VCCS(c.name, c.nodes, c.value))
-        elif k == "E":
-            out.append(VCVS(c.name, c.nodes, c.value))
-        elif k == "D":
-            if c.model not in netlist.models:
-                raise NetlistError(f"{c.name}: diode model {c.model!r} is not defined (.model {c.model} D(...))")
-            mtype, params = netlist.models[c.model]
-            if str(mtype).upper() != "D":
-                raise NetlistError(f"{c.name}: model {c.model} has type {mtype}, a diode needs type D")
-            try:
-                p = diode_params(params, c.model)
-            except NetlistError as exc:
-                raise NetlistError(f"{c.name}: {exc}") from None
-            ideal = diode == "ideal" or (diode == "auto" and p["N"] <= NEAR_IDEAL_N and p["RS"] == 0.0)
-            if ideal:
-                out.append(IdealDiode(c.name, c.nodes))
-            else:
-                out.append(ShockleyDiode(c.name, c.nodes, p["IS"], p["N"], p["RS"], gmin=gmin))
-        elif k == "X":
-            raise NetlistError(f"{c.name}: subcircuit instances are not supported by the native engine; "
-                               "flatten the subcircuit (circuitqp.realize builds op-amp circuits from primitives)")
-        else:  # pragma: no cover - IR rejects unknown kinds
-            raise NetlistError(f"{c.name}: unsupported element kind {k}")
+        factory = FACTORIES.get(KIND[c.kind].device)
+        if factory is None:
+            raise NetlistError(f"{c.name}: " + _NO_DEVICE.get(c.kind, f"unsupported element kind {c.kind}"))
+        out.append(factory(c, netlist, diode, tstep, tstop, gmin))
     return out

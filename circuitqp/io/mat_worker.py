@@ -10,15 +10,12 @@ worker's memory limit ends only the worker, the caller gets ProblemFileError, an
 """
 from __future__ import annotations
 
-import atexit
 import os
-import socket
-import subprocess
 import sys
-import threading
 from multiprocessing.connection import Connection
 
 from circuitqp.errors import ProblemFileError
+from circuitqp.worker import KillableWorker, serve
 
 _START_S = 120.0
 MEMORY_LIMIT = 8 << 30          # address-space limit of the worker (bytes)
@@ -58,104 +55,51 @@ def _unpack(t):
     return NonNumeric(t[1])
 
 
-def _serve(conn) -> None:   # pragma: no cover - runs in the child process
+def _limit_memory() -> None:   # pragma: no cover - runs in the child process
     try:
         import resource
         resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
     except (ImportError, ValueError, OSError):
         pass
+    import scipy.io  # noqa: F401  (loaded before the first request)
+
+
+def _read(path) -> tuple:   # pragma: no cover - runs in the child process
     import scipy.io as sio
-    conn.send(("ready", None))
-    while True:
-        try:
-            path = conn.recv()
-        except EOFError:
-            return
-        if path is None:
-            return
-        try:
-            d = sio.loadmat(path)
-            conn.send(("ok", {k: _pack(v) for k, v in d.items() if not k.startswith("__")}))
-        except NotImplementedError:
-            conn.send(("err", "MATLAB v7.3 (HDF5) files are not supported; save with -v7"))
-        except MemoryError:
-            conn.send(("err", "not a readable MAT file (it asks for more memory than the reader allows)"))
-        except Exception as exc:   # noqa: BLE001 - any reader failure on a user file is a bad file
-            conn.send(("err", f"not a readable MAT file ({type(exc).__name__}: {str(exc)[:200]})"))
+    try:
+        d = sio.loadmat(path)
+        return ("ok", {k: _pack(v) for k, v in d.items() if not k.startswith("__")})
+    except NotImplementedError:
+        return ("err", "MATLAB v7.3 (HDF5) files are not supported; save with -v7")
+    except MemoryError:
+        return ("err", "not a readable MAT file (it asks for more memory than the reader allows)")
+    except Exception as exc:   # noqa: BLE001 - any reader failure on a user file is a bad file
+        return ("err", f"not a readable MAT file ({type(exc).__name__}: {str(exc)[:200]})")
 
 
-class _Worker:
+class _Worker(KillableWorker):
+    """The MAT reader's child process (:class:`circuitqp.worker.KillableWorker`)."""
+
     def __init__(self):
-        self._proc = self._conn = None
-        self._lock = threading.Lock()
+        super().__init__("circuitqp.io.mat_worker", ProblemFileError, _START_S, what="MAT reader process")
 
-    def _start(self):
-        mine, theirs = socket.socketpair()
-        self._proc = subprocess.Popen([sys.executable, "-m", "circuitqp.io.mat_worker", str(theirs.fileno())],
-                                      pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        theirs.close()
-        self._conn = Connection(mine.detach())
-        if not self._conn.poll(_START_S):
+    def _ready(self, first: tuple) -> None:
+        status, payload = first
+        if status == "err":
             self._kill()
-            raise ProblemFileError(f"the MAT reader process did not start within {_START_S:g} s")
-        try:
-            self._conn.recv()
-        except (EOFError, OSError):
-            self._kill()
-            raise ProblemFileError("the MAT reader process exited while starting") from None
-
-    def _kill(self):
-        if self._proc is not None:
-            self._proc.kill()
-            self._proc.wait(5.0)
-        if self._conn is not None:
-            self._conn.close()
-        self._proc = self._conn = None
-
-    def close(self):
-        with self._lock:
-            if self._proc is not None and self._proc.poll() is None:
-                try:
-                    self._conn.send(None)
-                    self._proc.wait(2.0)
-                except (OSError, subprocess.TimeoutExpired):
-                    pass
-            self._kill()
+            raise ProblemFileError(f"the MAT reader process could not start ({type(payload).__name__}: {payload})")
 
     def load(self, path: str, timeout: float) -> dict:
         with self._lock:
-            try:
-                return self._load(path, timeout)
-            except ProblemFileError:
-                raise
-            except BaseException:      # interrupted (KeyboardInterrupt, a signal): the reply would be stale
-                self._kill()
-                raise
-
-    def _load(self, path: str, timeout: float) -> dict:
-        if self._proc is None or self._proc.poll() is not None:
-            self._kill()
-            self._start()
-        try:
-            self._conn.send(os.fspath(path))
-            ready = self._conn.poll(timeout)
-        except OSError:
-            ready = False
-        if not ready:
-            died = self._proc.poll() is not None
-            self._kill()
-            raise ProblemFileError(f"{path}: not a readable MAT file (the reader "
-                                   f"{'crashed on it' if died else f'did not finish within {timeout:g} s'})")
-        try:
-            status, payload = self._conn.recv()
-        except (EOFError, OSError, ValueError, TypeError):
-            self._kill()
-            raise ProblemFileError(f"{path}: not a readable MAT file (the reader crashed on it)") from None
+            status, payload = self.request(
+                os.fspath(path), timeout,
+                f"{path}: not a readable MAT file (the reader did not finish within {timeout:g} s)",
+                f"{path}: not a readable MAT file (the reader crashed on it)")
         if status == "err":
             raise ProblemFileError(f"{path}: {payload}")
         if status != "ok" or not isinstance(payload, dict):
-            self._kill()
+            with self._lock:
+                self._kill()
             raise ProblemFileError(f"{path}: not a readable MAT file (the reader answered out of turn)")
         try:
             return {k: _unpack(v) for k, v in payload.items()}
@@ -164,7 +108,6 @@ class _Worker:
 
 
 _WORKER = _Worker()
-atexit.register(_WORKER.close)
 
 
 def loadmat_isolated(path, timeout: float = 60.0) -> dict:
@@ -175,4 +118,4 @@ def loadmat_isolated(path, timeout: float = 60.0) -> dict:
 
 
 if __name__ == "__main__":   # pragma: no cover - the worker process
-    _serve(Connection(int(sys.argv[1])))
+    serve(Connection(int(sys.argv[1])), _read, setup=_limit_memory)

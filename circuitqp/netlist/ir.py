@@ -29,13 +29,73 @@ from circuitqp.fileio import atomic_write_many  # noqa: F401  (re-export; caller
 GROUND = "0"
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _NET_RE = re.compile(r"^[A-Za-z0-9_]+$")
-NODE_COUNT = {"R": 2, "C": 2, "L": 2, "V": 2, "I": 2, "D": 2, "G": 4, "E": 4}
-KINDS = set(NODE_COUNT) | {"X"}
+
+
+@dataclass(frozen=True)
+class KindSpec:
+    """What circuitqp knows about one component kind (one row of :data:`KIND`), in one place.
+
+    ``letter``: SPICE element letter (= ``Component.kind``); ``pins``: pin names in node order (None: any count,
+    subcircuit instances); ``value``: value rule, ``"positive"`` (required, > 0), ``"number"`` (optional, finite;
+    None reads as 0 for sources) or ``"none"`` (no value); ``unit``: SI unit of the value; ``model``: True when a
+    ``.model`` name is required (``"raw"``: the subcircuit name, written as it is); ``ic``: ``Component.meta["ic"]``
+    is written as ``IC=``; ``card``: SPICE card fragment (:mod:`circuitqp.netlist.spice`: ``"value"``
+    ``NAME nodes value``, ``"source"`` ``NAME nodes DC v [wave]``, ``"model"`` ``NAME nodes model``); ``syntax``:
+    how the SPICE reader parses the card; ``pyspice``: (PySpice ``Circuit`` method, keyword of the value or None for
+    positional); ``device``: name of the device factory in :data:`circuitqp.devices.FACTORIES` (None: the native
+    engine cannot stamp it); ``dc_path``: the element conducts at DC between its first two pins
+    (:meth:`Netlist.check`); ``part``: physical part family the board layer builds it from (None: no PCB part)."""
+
+    letter: str
+    pins: tuple | None
+    value: str
+    unit: str
+    card: str
+    syntax: str
+    device: str | None
+    pyspice: tuple | None
+    dc_path: bool
+    part: str | None
+    model: bool | str = False
+    ic: bool = False
+
+    @property
+    def n_pins(self) -> int | None:
+        return None if self.pins is None else len(self.pins)
+
+
+_TWO = ("p", "n")
+_FOUR = ("p", "n", "cp", "cn")
+KIND = {k.letter: k for k in (
+    #        letter pins   value       unit card      syntax        device             pyspice            dc    part
+    KindSpec("R", _TWO, "positive", "ohm", "value", "passive", "resistor", ("R", None), True, "resistor"),
+    KindSpec("C", _TWO, "positive", "F", "value", "passive", "capacitor", ("C", None), False, "capacitor", ic=True),
+    KindSpec("L", _TWO, "positive", "H", "value", "passive", "inductor", ("L", None), True, "inductor", ic=True),
+    KindSpec("V", _TWO, "number", "V", "source", "source", "voltage_source", ("V", None), True, "dac"),
+    KindSpec("I", _TWO, "number", "A", "source", "source", "current_source", ("I", None), False, None),
+    KindSpec("D", ("anode", "cathode"), "none", "", "model", "diode", "diode", ("D", "model"), True, "diode",
+             model=True),
+    KindSpec("E", _FOUR, "number", "", "value", "controlled", "vcvs", ("VCVS", "voltage_gain"), True, None),
+    KindSpec("G", _FOUR, "number", "S", "value", "controlled", "vccs", ("VCCS", "transconductance"), True,
+             "conductance"),
+    KindSpec("X", None, "none", "", "model", "instance", None, None, False, None, model="raw"),
+)}
+KINDS = set(KIND)
+NODE_COUNT = {k: s.n_pins for k, s in KIND.items() if s.pins is not None}   # kept for callers: kind -> pin count
+
+
+def kind_spec(kind: str) -> KindSpec:
+    """The :class:`KindSpec` of ``kind`` (NetlistError for an unknown letter)."""
+    try:
+        return KIND[str(kind).upper()]
+    except KeyError:
+        raise NetlistError(f"unknown component kind {kind!r} (known: {', '.join(KIND)})") from None
 
 
 @dataclass
 class Component:
-    """One circuit element. ``name`` is the full SPICE name (first letter = ``kind``)."""
+    """One circuit element. ``name`` is the full SPICE name (first letter = ``kind``); validated against the
+    kind's row of :data:`KIND` (pin count, value rule, model)."""
 
     kind: str
     name: str
@@ -49,11 +109,12 @@ class Component:
     def __post_init__(self):
         self.kind = self.kind.upper()
         self.nodes = tuple(str(n).lower() for n in self.nodes)
-        if self.kind not in KINDS:
+        spec = KIND.get(self.kind)
+        if spec is None:
             raise NetlistError(f"component {self.name!r}: unknown kind {self.kind!r}")
         if not _NAME_RE.match(self.name) or self.name[0].upper() != self.kind:
             raise NetlistError(f"component name {self.name!r} must start with {self.kind!r} and be [A-Za-z0-9_]")
-        want = NODE_COUNT.get(self.kind)
+        want = spec.n_pins
         if want is not None and len(self.nodes) != want:
             raise NetlistError(f"component {self.name}: {self.kind} needs {want} nodes, got {len(self.nodes)}")
         for n in self.nodes:
@@ -63,11 +124,16 @@ class Component:
             self.value = float(self.value)
             if not np.isfinite(self.value):
                 raise NetlistError(f"component {self.name}: value {self.value} is not finite")
-        if self.kind in ("R", "C", "L") and (self.value is None or self.value <= 0):
+        if spec.value == "positive" and (self.value is None or self.value <= 0):
             raise NetlistError(f"component {self.name}: {self.kind} value must be > 0, got {self.value} "
                                "(negative resistors are written as self-controlled G elements)")
-        if self.kind == "D" and not self.model:
-            raise NetlistError(f"component {self.name}: diode needs a model name")
+        if spec.model is True and not self.model:
+            raise NetlistError(f"component {self.name}: {self.kind} element needs a model name")
+
+    @property
+    def spec(self) -> KindSpec:
+        """This component's row of :data:`KIND`."""
+        return KIND[self.kind]
 
 
 DENSE_READOUT_LIMIT = 200_000   # readout matrices with more entries are kept (and written) sparse
@@ -309,7 +375,7 @@ class Netlist:
         dc = nx.Graph()
         dc.add_nodes_from(self.nets())
         for c in self.components:
-            if c.kind in ("R", "L", "V", "D", "G", "E"):
+            if KIND[c.kind].dc_path:
                 dc.add_edge(c.nodes[0], c.nodes[1])
         reach = nx.node_connected_component(dc, GROUND)
         cut = [n for n in self.nets() if n not in reach]
@@ -319,13 +385,18 @@ class Netlist:
     # ------------------------------------------------------------------ output
     def write(self, path: str, tran: dict | None = None) -> None:
         """Write SPICE text to ``path`` and, when there is a readout, ``NAME.readout.json`` beside it; both
-        atomically (temporary file + rename)."""
-        from circuitqp.netlist.spice import write_spice
-        text = write_spice(self, tran=tran)
+        atomically (temporary file + rename). The deck text comes from the writer registered under ``"spice"``
+        in :data:`WRITERS` (:func:`circuitqp.netlist.spice.write_spice`, registered when the package loads)."""
+        text = WRITERS["spice"](self, tran=tran)
         files = {path: text}
         if self.readout is not None:
             files[readout_path(path)] = json.dumps(self.readout.to_json(), indent=1) + "\n"
         atomic_write_many(files)
+
+
+# deck writers by format name: {"spice": write_spice(netlist, tran=None) -> str}. circuitqp/netlist/__init__.py
+# registers the SPICE writer, so the IR does not import its writer (no ir <-> spice module cycle)
+WRITERS: dict = {}
 
 
 def readout_path(cir_path: str) -> str:

@@ -15,24 +15,17 @@ def to_pyspice(nl: Netlist):
     for name, (mtype, params) in nl.models.items():
         c.model(_ident(name), _ident(mtype), **{_ident(k): v for k, v in params.items()})
     for comp in nl.components:
-        short = comp.name[1:]
-        n = comp.nodes
-        if comp.kind == "R":
-            c.R(short, n[0], n[1], comp.value)
-        elif comp.kind == "C":
-            c.C(short, n[0], n[1], comp.value)
-        elif comp.kind == "L":
-            c.L(short, n[0], n[1], comp.value)
-        elif comp.kind == "G":
-            c.VCCS(short, n[0], n[1], n[2], n[3], transconductance=comp.value)
-        elif comp.kind == "E":
-            c.VCVS(short, n[0], n[1], n[2], n[3], voltage_gain=comp.value)
-        elif comp.kind == "V":
-            c.V(short, n[0], n[1], comp.value or 0.0)
-        elif comp.kind == "I":
-            c.I(short, n[0], n[1], comp.value or 0.0)
-        elif comp.kind == "D":
-            c.D(short, n[0], n[1], model=_ident(comp.model))
-        else:
+        spec = comp.spec
+        if spec.pyspice is None:
             raise ValueError(f"{comp.name}: kind {comp.kind} has no PySpice mapping here")
+        method, keyword = spec.pyspice   # from the per-kind table circuitqp.netlist.ir.KIND
+        if spec.value == "none":
+            arg = _ident(comp.model)
+        else:
+            arg = (comp.value or 0.0) if spec.card == "source" else comp.value
+        args = (comp.name[1:], *comp.nodes)
+        if keyword is None:
+            getattr(c, method)(*args, arg)
+        else:
+            getattr(c, method)(*args, **{keyword: arg})
     return c

@@ -52,23 +52,29 @@ def _wave(w: tuple) -> str:
     raise ValueError(f"unknown waveform {w[0]!r}")
 
 
-def component_card(c: Component) -> str:
-    """One SPICE line for component ``c``."""
-    nodes = " ".join(c.nodes)
-    if c.kind in ("C", "L") and (c.meta or {}).get("ic") is not None:   # initial V (C) / A (L), used with uic
+def _value_card(c: Component, nodes: str) -> str:
+    if c.spec.ic and (c.meta or {}).get("ic") is not None:   # initial V (C) / A (L), used with uic
         return f"{c.name} {nodes} {fmt(c.value)} IC={fmt(c.meta['ic'])}"
-    if c.kind in ("R", "C", "L", "G", "E"):
-        return f"{c.name} {nodes} {fmt(c.value)}"
-    if c.kind in ("V", "I"):
-        card = f"{c.name} {nodes} DC {fmt(c.value or 0.0)}"
-        if c.wave is not None:
-            card += " " + _wave(c.wave)
-        return card
-    if c.kind == "D":
-        return f"{c.name} {nodes} {_ident(c.model)}"
-    if c.kind == "X":
-        return f"{c.name} {nodes} {c.model}"
-    raise ValueError(f"cannot write component kind {c.kind}")
+    return f"{c.name} {nodes} {fmt(c.value)}"
+
+
+def _source_card(c: Component, nodes: str) -> str:
+    card = f"{c.name} {nodes} DC {fmt(c.value or 0.0)}"
+    return card if c.wave is None else card + " " + _wave(c.wave)
+
+
+def _model_card(c: Component, nodes: str) -> str:
+    return f"{c.name} {nodes} {c.model if c.spec.model == 'raw' else _ident(c.model)}"
+
+
+# the writer fragment named by each kind's KindSpec.card (circuitqp.netlist.ir.KIND)
+CARDS = {"value": _value_card, "source": _source_card, "model": _model_card}
+
+
+def component_card(c: Component) -> str:
+    """One SPICE line for component ``c`` (the fragment its kind's row of :data:`circuitqp.netlist.ir.KIND`
+    names)."""
+    return CARDS[c.spec.card](c, " ".join(c.nodes))
 
 
 def write_spice(nl: Netlist, tran: dict | None = None, op: bool = True) -> str:
@@ -91,7 +97,7 @@ def write_spice(nl: Netlist, tran: dict | None = None, op: bool = True) -> str:
         lines.extend(sub.splitlines())
     trim = nl.meta.get("diode_trim") or {}
     for c in nl.components:
-        if c.kind == "V" and c.name in trim and c.wave is None:   # lowered by its diode's drop (synth._nodeset)
+        if c.name in trim and c.spec.card == "source" and c.wave is None:   # lowered by its diode's drop (synth._nodeset)
             c = dataclasses.replace(c, value=float(c.value or 0.0) + float(trim[c.name]))
         lines.append(component_card(c))
     if trim:
@@ -100,7 +106,7 @@ def write_spice(nl: Netlist, tran: dict | None = None, op: bool = True) -> str:
     nodeset = nl.meta.get("nodeset")
     # the nodeset is the operating point of the DC source values: a transient whose sources follow waveforms
     # (e.g. from rest) starts elsewhere, and a partial nodeset far from its t=0 point stalls ngspice's time step
-    waves = transient and any(c.wave is not None for c in nl.components if c.kind in ("V", "I"))
+    waves = transient and any(c.wave is not None for c in nl.components if c.spec.card == "source")
     if nodeset and not waves:
         items = [f"V({n})={fmt(v)}" for n, v in nodeset.items() if n != "0"]
         for k in range(0, len(items), 8):

@@ -33,7 +33,7 @@ import re
 
 from circuitqp.errors import NetlistError
 from circuitqp.names import safe_name, safe_text
-from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout, readout_path
+from circuitqp.netlist.ir import GROUND, KIND, Component, Netlist, Readout, readout_path
 from circuitqp.netlist.spice_expr import Evaluator
 from circuitqp.units import _NUM, parse_number  # noqa: F401  (parse_number: the one SPICE number rule)
 
@@ -603,35 +603,53 @@ def _card(ctx: _Ctx, line: _Line, prefix: str, netmap, depth: int, ev: Evaluator
             raise NetlistError(f"{where}: unknown control card {head}")
         return
     kind = head[0].upper()
-    if kind in ("R", "C", "L"):
-        _passive(ctx, toks, where, kind, head, net, cname, ev)
-    elif kind in ("V", "I"):
-        if len(toks) < 3:
-            raise NetlistError(f"{where}: source {head} needs two nodes")
-        dc, wave = _source(toks[3:], where, ev)
-        nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), dc, wave=wave))
-    elif kind == "D":
-        if len(toks) < 4:
-            raise NetlistError(f"{where}: diode {head} needs anode, cathode and a model name")
-        extra = [t for t in toks[4:] if t.lower() != "off"]
-        if extra:
-            raise NetlistError(f"{where}: diode {head}: unexpected {' '.join(extra)!r} (area and instance "
-                               "parameters are not supported)")
-        nl.add(Component("D", cname("D", head), (net(toks[1]), net(toks[2])), model=safe_name(toks[3]).lower()))
-    elif kind in ("E", "G"):
-        if len(toks) < 6:
-            raise NetlistError(f"{where}: {kind} element {head} needs four nodes and a gain")
-        if toks[3].upper() in ("POLY", "VALUE", "TABLE") or toks[5].upper() in ("POLY",):
-            raise NetlistError(f"{where}: nonlinear controlled source {head} is not supported")
-        if len(toks) > 6:
-            raise NetlistError(f"{where}: {head}: unexpected {' '.join(toks[6:])!r} after the gain")
-        val = _value(toks[5], ev, where)
-        nl.add(Component(kind, cname(kind, head), tuple(net(t) for t in toks[1:5]), val))
-    elif kind == "X":
-        _instance(ctx, line, s, toks, prefix, net, depth, ev)
-    else:
+    spec = KIND.get(kind)
+    if spec is None:
         raise NetlistError(f"{where}: element {head!r} (kind {kind}) is not supported "
-                           f"(R, C, L, V, I, D, E, G, X)")
+                           f"({', '.join(KIND)})")
+    # the card syntax of each kind comes from the per-kind table (circuitqp.netlist.ir.KIND)
+    _ELEMENTS[spec.syntax](ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where)
+
+
+def _source_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    if len(toks) < 3:
+        raise NetlistError(f"{where}: source {head} needs two nodes")
+    dc, wave = _source(toks[3:], where, ev)
+    ctx.nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), dc, wave=wave))
+
+
+def _diode_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    if len(toks) < 4:
+        raise NetlistError(f"{where}: diode {head} needs anode, cathode and a model name")
+    extra = [t for t in toks[4:] if t.lower() != "off"]
+    if extra:
+        raise NetlistError(f"{where}: diode {head}: unexpected {' '.join(extra)!r} (area and instance "
+                           "parameters are not supported)")
+    ctx.nl.add(Component("D", cname("D", head), (net(toks[1]), net(toks[2])), model=safe_name(toks[3]).lower()))
+
+
+def _controlled_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    if len(toks) < 6:
+        raise NetlistError(f"{where}: {kind} element {head} needs four nodes and a gain")
+    if toks[3].upper() in ("POLY", "VALUE", "TABLE") or toks[5].upper() in ("POLY",):
+        raise NetlistError(f"{where}: nonlinear controlled source {head} is not supported")
+    if len(toks) > 6:
+        raise NetlistError(f"{where}: {head}: unexpected {' '.join(toks[6:])!r} after the gain")
+    val = _value(toks[5], ev, where)
+    ctx.nl.add(Component(kind, cname(kind, head), tuple(net(t) for t in toks[1:5]), val))
+
+
+def _passive_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    _passive(ctx, toks, where, kind, head, net, cname, ev)
+
+
+def _instance_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    _instance(ctx, line, s, toks, prefix, net, depth, ev)
+
+
+# card parsers by KindSpec.syntax
+_ELEMENTS = {"passive": _passive_card, "source": _source_card, "diode": _diode_card,
+             "controlled": _controlled_card, "instance": _instance_card}
 
 
 _PASSIVE_KEYS = {"ic", "m", "scale", "tc", "tc1", "tc2", "temp", "dtemp", "r", "c", "l"}

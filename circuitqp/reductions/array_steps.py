@@ -74,7 +74,7 @@ class RowScaling(Reduction):
         out = ArrayProblem(n=arr.n, W=sp.csr_matrix(D @ W), b=alpha * arr.b, kind=arr.kind, Ht=arr.Ht,
                            row_origin=arr.row_origin, in_siemens=True,
                            info={**arr.info, "row_scale": alpha, "g_range": (gmin, gmax)})
-        return out, AffineMap.identity(arr.n)
+        return out, AffineMap.identity(2 * arr.n)   # nu (2n node values) unchanged
 
 
 def rescale_rows(arr: ArrayProblem, factor: np.ndarray) -> ArrayProblem:
@@ -155,7 +155,7 @@ class HessianShaping(Reduction):
             out.kappa = kappa
             out.info["d"] = d
             _check_range(out, gmin, gmax)
-            return out, AffineMap.identity(n)
+            return out, AffineMap.identity(2 * n)   # nu (2n node values) unchanged
         # exact ---------------------------------------------------------------
         Mc = sp.triu(M, 1).tocoo()
         Hco = sp.triu(Ht, 1).tocsr().tocoo()
@@ -238,7 +238,7 @@ class HessianShaping(Reduction):
         out = _with(arr, br, kappa)
         out.info["kappa_min"] = kappa_min
         _check_range(out, gmin, gmax)
-        return out, AffineMap.identity(n)
+        return out, AffineMap.identity(2 * n)   # nu (2n node values) unchanged
 
 
 def _with(arr: ArrayProblem, br: Branches, kappa: float) -> ArrayProblem:
@@ -286,5 +286,6 @@ def row_multiplier_readout(arr: ArrayProblem, volts_per_unit: float):
     star = sp.diags(k / S) @ W
     centre = sp.diags(-k)
     M = sp.hstack([star, centre]).tocsr()
-    nodes = [arr.node_name(j) for j in range(N)] + [f"c{i}" for i in range(r)]
+    roles = arr.roles()
+    nodes = roles.variables + roles.centre
     return nodes, M

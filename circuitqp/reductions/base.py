@@ -21,7 +21,8 @@ class AffineMap:
 
     @classmethod
     def identity(cls, n: int) -> "AffineMap":
-        return cls(sp.identity(n, format="csr"), np.zeros(n))
+        """x = y on n values (an :class:`IdentityMap`: composing with it changes nothing, not even rounding)."""
+        return IdentityMap(sp.identity(n, format="csr"), np.zeros(n))
 
     def __call__(self, y) -> np.ndarray:
         y = np.asarray(y, dtype=float)
@@ -30,12 +31,44 @@ class AffineMap:
         return out + (self.o if out.ndim == 1 else self.o[:, None])
 
     def compose(self, inner: "AffineMap") -> "AffineMap":
-        """self ∘ inner: x = P (P_i y + o_i) + o."""
+        """self ∘ inner: x = P (P_i y + o_i) + o. An inner :class:`IdentityMap` returns ``self``; an inner
+        :class:`UniformScale` divides P by its divisor (exactly P / s, as the readout has always been written)."""
+        if isinstance(inner, IdentityMap):
+            if inner.o.size != _cols(self.P):
+                raise ValueError(f"compose: identity on {inner.o.size} values after a map on {_cols(self.P)}")
+            return self
+        if isinstance(inner, UniformScale):
+            if inner.o.size != _cols(self.P):
+                raise ValueError(f"compose: scale on {inner.o.size} values after a map on {_cols(self.P)}")
+            P = sp.csr_matrix(self.P) if sp.issparse(self.P) else np.asarray(self.P)
+            return AffineMap(P / inner.divisor, self.o)
         P = self.P @ inner.P
         return AffineMap(P, np.asarray(self.P @ inner.o).reshape(-1) + self.o)
 
     def dense(self) -> np.ndarray:
         return self.P.toarray() if sp.issparse(self.P) else np.asarray(self.P)
+
+
+def _cols(P) -> int:
+    return int(P.shape[1])
+
+
+class IdentityMap(AffineMap):
+    """x = y (P the sparse identity, o = 0); made by :meth:`AffineMap.identity`."""
+
+
+class UniformScale(AffineMap):
+    """y = V / divisor on n values (the inverse of a voltage scaling by ``divisor`` volts per unit)."""
+
+    def __init__(self, n: int, divisor: float):
+        divisor = float(divisor)
+        if not (np.isfinite(divisor) and divisor > 0):
+            raise ValueError(f"UniformScale: divisor {divisor} must be a positive number")
+        self.divisor = divisor
+        super().__init__(sp.identity(n, format="csr") / divisor, np.zeros(n))
+
+    def __call__(self, y) -> np.ndarray:
+        return np.asarray(y, dtype=float) / self.divisor
 
 
 class Reduction:

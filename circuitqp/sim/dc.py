@@ -1,7 +1,8 @@
 """Exact piecewise-linear DC operating point: linear elements plus IDEAL diodes.
 
-Linear part (R, G, E, V, I, L as a short, C as an open) is assembled into a sparse MNA system Y x = u. Each diode is
-a port (anode a, cathode c) carrying current i >= 0 from a to c. The port voltages are affine in the port
+The linear system comes from the one MNA kernel (:class:`circuitqp.sim.mna.PortSystem`: the devices' own stamps,
+C open, L short): a sparse MNA system Y x = u. Each diode is a port (anode a, cathode c) carrying current i >= 0
+from a to c. The port voltages are affine in the port
 currents, v = v0 + Z i (Z from sparse solves), and an ideal diode requires
 
     i >= 0,   w = -v >= 0,   i * w = 0,
@@ -28,168 +29,22 @@ both methods to 1e-7 relative at the end). No QP solver is involved.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
-from itertools import chain
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from circuitqp.errors import InfeasibleError, InputError, NetlistError, SimulationError, SingularCircuitError
+from circuitqp.errors import InfeasibleError, InputError, SimulationError, SingularCircuitError
 from circuitqp.netlist.ir import GROUND, Netlist
+from circuitqp.sim.mna import PortSystem, no_gc
+from circuitqp.sim.result import Branches, DCResult, branch_key  # noqa: F401 (DCResult re-export)
 
 
-@dataclass
-class DCResult:
-    """DC operating point. ``voltages`` node -> V (ground included as 0); ``currents`` V/E/L/D name -> A
-    (V sources: current into the + terminal through the source); ``diode_on`` D name -> bool; ``pivots``: Lemke
-    pivots, or the active-set method's sparse linear solves (with a cold interior-point start: its LUs included)."""
-
-    voltages: dict
-    currents: dict
-    diode_on: dict
-    pivots: int = 0
-    x: np.ndarray | None = field(default=None, repr=False)
-
-    def readout(self, netlist: Netlist) -> np.ndarray:
-        """Original QP variables via the netlist's readout map."""
-        if netlist.readout is None:
-            raise NetlistError("netlist has no readout map")
-        return netlist.readout.apply(self.voltages)
-
-
-class _MNA:
-    """Sparse MNA of the linear elements; diodes become ports."""
-
-    def __init__(self, nl: Netlist, source_scale: float = 1.0):
-        self.nl = nl
-        nets = dict.fromkeys(chain.from_iterable([c.nodes for c in nl.components]))   # = Netlist.nodes()
-        nets.pop(GROUND, None)
-        self.nodes = list(nets)
-        self.idx = {n: i for i, n in enumerate(self.nodes)}
-        nn = len(self.nodes)
-        branch = [c for c in nl.components if c.kind in ("V", "E", "L")]
-        self.bidx = {c.name: nn + k for k, c in enumerate(branch)}
-        self.N = nn + len(branch)
-        u = np.zeros(self.N)
-        ix = {**self.idx, GROUND: -1}          # node -> MNA row, ground -1 (stamps on it are dropped)
-        # element terminals and values gathered per kind, stamped vectorized (O(components))
-        r_ab, r_g, g_n, g_v, b_pm, b_j, e_c, e_v = [], [], [], [], [], [], [], []
-        r_ci, g_ci, b_ci, e_ci = [], [], [], []     # component positions: stamps are summed in netlist order
-        self.diodes = []
-        for ci, c in enumerate(nl.components):
-            k = c.kind
-            if k == "R":
-                r_ab.append((ix[c.nodes[0]], ix[c.nodes[1]]))
-                r_g.append(1.0 / c.value)
-                r_ci.append(ci)
-            elif k == "G":
-                g_n.append(tuple(ix[n] for n in c.nodes))
-                g_v.append(c.value)
-                g_ci.append(ci)
-            elif k in ("V", "E", "L"):
-                j = self.bidx[c.name]
-                b_pm.append((ix[c.nodes[0]], ix[c.nodes[1]]))
-                b_j.append(j)
-                b_ci.append(ci)
-                if k == "V":
-                    u[j] = (c.value or 0.0) * source_scale
-                elif k == "E":
-                    e_c.append((j, ix[c.nodes[2]], ix[c.nodes[3]]))
-                    e_v.append(c.value)
-                    e_ci.append(ci)
-            elif k == "I":
-                p, m = ix[c.nodes[0]], ix[c.nodes[1]]
-                val = (c.value or 0.0) * source_scale
-                if p >= 0:
-                    u[p] -= val
-                if m >= 0:
-                    u[m] += val
-            elif k == "C":
-                pass
-            elif k == "D":
-                self.diodes.append(c)
-            else:
-                raise NetlistError(f"{c.name}: element kind {k} not supported by the ideal DC solver")
-        rows, cols, vals, keys = [], [], [], []
-
-        def stamp(r, c_, v, ci, nslot, first=0):
-            """Entries of ``nslot`` stamp slots per element (slot-major arrays); key = element's netlist
-            position and slot, so the duplicate sums below add in the same order as a per-element loop."""
-            rows.append(np.asarray(r, np.int64).reshape(-1))
-            cols.append(np.asarray(c_, np.int64).reshape(-1))
-            vals.append(np.asarray(v, float).reshape(-1))
-            ci = np.asarray(ci, np.int64)
-            keys.append((ci[None, :] * 8 + first + np.arange(nslot)[:, None]).reshape(-1))
-
-        if r_ab:
-            ab = np.array(r_ab, np.int64).reshape(-1, 2)
-            g = np.array(r_g)
-            a, b = ab[:, 0], ab[:, 1]
-            stamp(np.r_[a, b, a, b], np.r_[a, b, b, a], np.r_[g, g, -g, -g], r_ci, 4)
-        if g_n:
-            nn4 = np.array(g_n, np.int64).reshape(-1, 4)
-            g = np.array(g_v)
-            p, m, cp, cm = nn4.T
-            stamp(np.r_[p, p, m, m], np.r_[cp, cm, cp, cm], np.r_[g, -g, -g, g], g_ci, 4)
-        if b_pm:
-            pm = np.array(b_pm, np.int64).reshape(-1, 2)
-            jj = np.array(b_j, np.int64)
-            one = np.ones(jj.size)
-            p, m = pm[:, 0], pm[:, 1]
-            stamp(np.r_[p, m, jj, jj], np.r_[jj, jj, p, m], np.r_[one, -one, one, -one], b_ci, 4)
-        if e_c:
-            ec = np.array(e_c, np.int64).reshape(-1, 3)
-            ev = np.array(e_v)
-            stamp(np.r_[ec[:, 0], ec[:, 0]], np.r_[ec[:, 1], ec[:, 2]], np.r_[-ev, ev], e_ci, 2, first=4)
-        rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-        cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-        vals = np.concatenate(vals) if vals else np.zeros(0)
-        if keys:
-            order = np.argsort(np.concatenate(keys), kind="stable")
-            rows, cols, vals = rows[order], cols[order], vals[order]
-        keep = (rows >= 0) & (cols >= 0)
-        rows, cols, vals = rows[keep], cols[keep], vals[keep]
-        self.Y = sp.csc_matrix((vals, (rows, cols)), shape=(self.N, self.N))
-        self.u = u
-        nd = len(self.diodes)
-        br, bc, bv = [], [], []
-        for k, d in enumerate(self.diodes):
-            a, c_ = ix[d.nodes[0]], ix[d.nodes[1]]
-            if a >= 0:
-                br.append(a), bc.append(k), bv.append(-1.0)   # current leaves the anode node into the diode
-            if c_ >= 0:
-                br.append(c_), bc.append(k), bv.append(1.0)
-        self.B = sp.csc_matrix((bv, (br, bc)), shape=(self.N, nd))   # (N, nd) incidence of the diode ports
-
-    def _ix(self, n):
-        return None if n == GROUND else self.idx[n]
-
-    def factor(self, Y=None):
-        Y = self.Y if Y is None else Y
-        try:
-            lu = spla.splu(Y.tocsc(), permc_spec="COLAMD")
-        except RuntimeError:
-            raise SingularCircuitError(self._singular_message(Y)) from None
-        # splu may succeed on numerically singular matrices: check the pivots
-        d = np.abs(lu.U.diagonal())
-        if d.size and d.min() <= 1e-13 * max(d.max(), 1e-300):
-            raise SingularCircuitError(self._singular_message(Y))
-        return lu
-
-    def _singular_message(self, Y) -> str:
-        """Name the nets whose rows/columns take part in the null space."""
-        names = self.nodes + [c for c in self.bidx]
-        try:
-            if Y.shape[0] <= 800:
-                _, s, vt = np.linalg.svd(Y.toarray())
-                v = np.abs(vt[-1])
-                worst = [names[i] for i in np.argsort(-v)[:5] if v[i] > 1e-3]
-                return f"singular MNA matrix (floating node or source loop); involved: {', '.join(worst)}"
-        except Exception:  # pragma: no cover
-            pass
-        return "singular MNA matrix (floating node or source loop)"
+def _MNA(nl, source_scale: float = 1.0) -> PortSystem:
+    """The DC port form of the MNA kernel for ``nl`` (:class:`circuitqp.sim.mna.PortSystem`: device stamps, C open,
+    L short, every diode a port)."""
+    return PortSystem.from_netlist(nl, source_scale)
 
 
 def lemke(M: np.ndarray, q: np.ndarray, max_pivots: int | None = None, tol: float = 1e-11):
@@ -320,14 +175,16 @@ def solve_dc(nl: Netlist, source_scale: float = 1.0, check: bool = True, method:
     volts = {GROUND: 0.0}
     for n, i in m.idx.items():
         volts[n] = float(x[i])
-    currents = {name: float(x[j]) for name, j in m.bidx.items()}
+    currents = Branches()
+    for name, j in m.bidx.items():
+        dict.__setitem__(currents, branch_key(name), float(x[j]))
     for k, d in enumerate(m.diodes):
-        currents[d.name] = float(cur[k])
+        dict.__setitem__(currents, branch_key(d.name), float(cur[k]))
     return DCResult(voltages=volts, currents=currents,
                     diode_on={d.name: bool(on[k]) for k, d in enumerate(m.diodes)}, pivots=pivots, x=x[:m.N])
 
 
-def _initial_states(m: _MNA, initial_on) -> np.ndarray:
+def _initial_states(m: PortSystem, initial_on) -> np.ndarray:
     nd = len(m.diodes)
     if initial_on is None:
         return np.zeros(nd, bool)
@@ -339,7 +196,7 @@ def _initial_states(m: _MNA, initial_on) -> np.ndarray:
     return on
 
 
-def _lemke_dc(m: _MNA, lu, x0: np.ndarray):
+def _lemke_dc(m: PortSystem, lu, x0: np.ndarray):
     """Lemke on the dense port matrix, then the exact solve with the found states: (x, currents, on, pivots)."""
     Bd = m.B.toarray()
     YiB = lu.solve(Bd)
@@ -364,7 +221,7 @@ def _lemke_dc(m: _MNA, lu, x0: np.ndarray):
     return x, cur, on, pivots
 
 
-def _active_set(m: _MNA, x0: np.ndarray | None, on: np.ndarray, max_iter: int,
+def _active_set(m: PortSystem, x0: np.ndarray | None, on: np.ndarray, max_iter: int,
                 confidence: np.ndarray | None = None):
     """Block principal pivoting on the diode states in the sparse MNA (module docstring).
 
@@ -464,7 +321,7 @@ def _active_set(m: _MNA, x0: np.ndarray | None, on: np.ndarray, max_iter: int,
     return None
 
 
-def _interior_point(m: _MNA, x0: np.ndarray, max_iter: int | None = None, mu_tol: float | None = None):
+def _interior_point(m: PortSystem, x0: np.ndarray, max_iter: int | None = None, mu_tol: float | None = None):
     """Classify the ideal diodes by a primal-dual interior-point path (Mehrotra predictor-corrector) on the MNA.
 
     Unknowns: MNA vector x (N,), diode currents i (nd,) and reverse voltages w (nd,) (V; currents scaled by the
@@ -485,18 +342,9 @@ def _interior_point(m: _MNA, x0: np.ndarray, max_iter: int | None = None, mu_tol
     # voltage to the right-hand side; the branch current only appears in that node's row)
     keep = np.ones(m.N, bool)
     fixed = np.zeros(m.N)
-    nbranch = {}
-    for c in m.nl.components:
-        if c.kind in ("V", "E", "L"):
-            for n in c.nodes[:2]:
-                nbranch[n] = nbranch.get(n, 0) + 1
-    for c in m.nl.components:
-        if c.kind == "V" and (c.nodes[0] == GROUND) != (c.nodes[1] == GROUND):
-            node = c.nodes[1] if c.nodes[0] == GROUND else c.nodes[0]
-            if nbranch[node] == 1:
-                r, j = m.idx[node], m.bidx[c.name]
-                keep[r] = keep[j] = False
-                fixed[r] = m.u[j] if c.nodes[1] == GROUND else -m.u[j]
+    for r, j, sign in m.fixed_sources:
+        keep[r] = keep[j] = False
+        fixed[r] = sign * m.u[j]
     kk = np.flatnonzero(keep)
     kn = kk < nn                                          # kept node rows (A) scaled to V; branch rows are in V
     Yf = sp.csr_matrix(m.Y)
@@ -560,7 +408,7 @@ class _StateSolver:
     (current column -B_k, constraint B_k' x = 0); one switched off adds i_k = 0 (its voltage becomes free). The
     base is refactored when p exceeds ``max_border``. ``exact(on)`` always factors."""
 
-    def __init__(self, m: _MNA, max_border: int = 64):
+    def __init__(self, m: PortSystem, max_border: int = 64):
         self.m, self.max_border = m, max_border
         self.base = None
 
@@ -650,7 +498,7 @@ class _StateSolver:
         return xn, cur
 
 
-def _solve_with_states(m: _MNA, on: np.ndarray) -> np.ndarray:
+def _solve_with_states(m: PortSystem, on: np.ndarray) -> np.ndarray:
     """Solve the MNA with on-diodes as ideal shorts (extra branch unknowns)."""
     k_on = np.flatnonzero(on)
     if k_on.size == 0:
@@ -663,7 +511,7 @@ def _solve_with_states(m: _MNA, on: np.ndarray) -> np.ndarray:
     return lu.solve(rhs)
 
 
-def _diode_currents(m: _MNA, x: np.ndarray, on: np.ndarray) -> np.ndarray:
+def _diode_currents(m: PortSystem, x: np.ndarray, on: np.ndarray) -> np.ndarray:
     cur = np.zeros(len(m.diodes))
     k_on = np.flatnonzero(on)
     if k_on.size:
@@ -672,20 +520,27 @@ def _diode_currents(m: _MNA, x: np.ndarray, on: np.ndarray) -> np.ndarray:
 
 
 class _Part:
-    """A netlist element as :class:`_MNA` reads it (kind, name, nodes, value), without Component's validation:
-    for circuits generated here from validated data (:func:`solve_dc_array`)."""
+    """A netlist element as the kernel's device factory reads it (kind, name, nodes, value, model; no waveform),
+    without Component's validation: for circuits generated here from validated data (:func:`solve_dc_array`)."""
 
-    __slots__ = ("kind", "name", "nodes", "value")
+    __slots__ = ("kind", "name", "nodes", "value", "model")
+    wave = None
 
-    def __init__(self, kind, name, nodes, value):
-        self.kind, self.name, self.nodes, self.value = kind, name, nodes, value
+    def __init__(self, kind, name, nodes, value, model=None):
+        self.kind, self.name, self.nodes, self.value, self.model = kind, name, nodes, value, model
+
+
+_IDEAL_MODEL = "DIDEAL"
 
 
 class _PartList:
-    """Duck-typed stand-in for a Netlist with ``components`` only."""
+    """Duck-typed stand-in for a Netlist with ``components`` (and the one diode model its D parts name: every
+    diode is ideal in the DC solver)."""
 
     def __init__(self, components):
         self.components = components
+        self.models = {_IDEAL_MODEL: ("D", {})}
+        self.options = {}
 
 
 def solve_dc_array(arr, vin: np.ndarray | None = None, initial_on=None, method: str = "auto",
@@ -695,29 +550,29 @@ def solve_dc_array(arr, vin: np.ndarray | None = None, initial_on=None, method: 
     as ``arr.to_netlist(None, model, vin_override=vin)``, so the result equals ``solve_dc`` of that netlist (same
     node and diode names: ``c<i>``, ``z<k>``/``zn<k>``, ``DR<i>``). For synthesis loops that only need the
     operating point of each trial array (Component construction and validation dominate ``to_netlist``)."""
-    from circuitqp.array import EQ, INEQ
     W = sp.csr_matrix(arr.W)
-    S = arr.row_sums()
-    vin = arr.v_in() if vin is None else np.asarray(vin, float)
-    names = [arr.node_name(k) for k in range(2 * arr.n)]
+    S = (-np.asarray(arr.row_sums(), float)).tolist()
+    vin = (arr.v_in() if vin is None else np.asarray(vin, float)).astype(float)
+    r = arr.roles(vin, stars=True)            # the array's declared names (the ones to_netlist gives)
+    vin = vin.tolist()
+    names = r.variables
+    ptr, cols, gs = W.indptr.tolist(), W.indices.tolist(), W.data.tolist()
     parts = []
     add = parts.append
-    for i in range(arr.rows):
-        c = f"c{i}"
-        lo, hi = W.indptr[i], W.indptr[i + 1]
-        for k, g in zip(W.indices[lo:hi], W.data[lo:hi]):
-            add(_Part("R", f"RS{i}_{names[k]}", (c, names[k]), 1.0 / g))
-        tail = c
-        if arr.kind[i] == INEQ:
-            tail = f"m{i}"
-            add(_Part("D", f"DR{i}", (c, tail), None))
-        src = GROUND if vin[i] == 0.0 and arr.kind[i] == EQ else f"s{i}"
-        add(_Part("G", f"GN{i}", (tail, src, tail, src), float(-S[i])))
-        if src != GROUND:
-            add(_Part("V", f"VIN{i}", (src, GROUND), float(vin[i])))
-    br = arr.branches
-    for k in range(len(br)):
-        a, b = int(br.a[k]), int(br.b[k])
-        add(_Part("R", f"RB{k}", (arr.node_name(a), arr.node_name(b)), 1.0 / br.g[k]))
+    with no_gc():           # ~10^5 small objects: automatic collections would traverse the heap many times
+        for i in range(arr.rows):
+            c = r.centre[i]
+            for name, k, g in zip(r.stars[i], cols[ptr[i]:ptr[i + 1]], gs[ptr[i]:ptr[i + 1]]):
+                add(_Part("R", name, (c, names[k]), 1.0 / g))
+            tail = r.tail[i]
+            if r.diode[i] is not None:
+                add(_Part("D", r.diode[i], (c, tail), None, _IDEAL_MODEL))
+            src = r.source_node[i]
+            add(_Part("G", r.negres[i], (tail, src, tail, src), S[i]))
+            if r.source[i] is not None:
+                add(_Part("V", r.source[i], (src, GROUND), vin[i]))
+        br = arr.branches
+        for name, a, b, g in zip(r.branches, br.a.tolist(), br.b.tolist(), br.g.tolist()):
+            add(_Part("R", name, (names[a] if a >= 0 else GROUND, names[b] if b >= 0 else GROUND), 1.0 / g))
     return solve_dc(_PartList(parts), check=False, method=method, initial_on=initial_on, max_iter=max_iter,
                     cold_start=cold_start)

@@ -74,15 +74,26 @@ class FactorCache:
     """Solves (G(s) + alpha C) x = b for the circuit's present device states s.
 
     One sparse LU per alpha (LRU, ``size`` entries) for a base state set; other state sets are solved by a
-    Woodbury update on the rows of G that differ from the base (at most ``max_rank``, else refactor)."""
+    Woodbury update on the rows of G that differ from the base (at most ``max_rank``, else refactor).
 
-    def __init__(self, ckt, max_rank: int = 48, size: int | None = None, counters=None):
+    Large circuits (N >= ``krylov_min``): a coefficient without its own LU but within a factor 2 of a cached one
+    (the steps of a step-size ramp after a breakpoint, each used once or twice) is solved by GMRES on the
+    preconditioned system M_near^-1 (G + alpha C) x = M_near^-1 b (its spectrum clusters in [1, 2] up to the
+    circuit's modes: ~10 iterations to 1e-11, each one solve with the cached LU and one matvec) instead of a new
+    factorization (a factorization costs ~90 solves at 50,000 unknowns); an alpha used ``factor_after`` times, or
+    one where GMRES does not converge in ``krylov_iters`` iterations, is factored."""
+
+    def __init__(self, ckt, max_rank: int = 48, size: int | None = None, counters=None, krylov_min: int = 20000,
+                 factor_after: int = 6, krylov_iters: int = 30, krylov_tol: float = 1e-11):
         self.ckt = ckt
         self.max_rank = int(max_rank)
-        self.size = int(size) if size else (64 if ckt.N <= 20000 else 16)
+        self.size = int(size) if size else (64 if ckt.N <= 20000 else 16 if ckt.N <= 200000 else 8)
         self.entries = OrderedDict()
         self.counters = counters if counters is not None else {}
-        for k in ("factorizations", "solves", "woodbury_solves"):
+        self.krylov_min, self.factor_after = int(krylov_min), int(factor_after)
+        self.krylov_iters, self.krylov_tol = int(krylov_iters), float(krylov_tol)
+        self.uses = {}
+        for k in ("factorizations", "solves", "woodbury_solves", "krylov_solves", "krylov_iterations"):
             self.counters.setdefault(k, 0)
 
     def _entry(self, alpha):
@@ -119,6 +130,11 @@ class FactorCache:
             Zc = e["Z"]
             lu = e["lu"]
             miss = [r for r in rows if r not in Zc]
+            if miss and len(Zc) + len(miss) > 2 * self.max_rank:
+                # bounded memory (N floats per cached column): keep only the columns of the rows that differ now
+                keep = set(rows.tolist())
+                for r in [r for r in Zc if r not in keep]:
+                    del Zc[r]
             if miss:
                 Em = np.zeros((ckt.N, len(miss)))
                 Em[miss, np.arange(len(miss))] = 1.0
@@ -140,16 +156,18 @@ class FactorCache:
         e["upd"] = (ckt.version, out)
         return out
 
-    def solve(self, alpha: float, b: np.ndarray, explain: bool = True) -> np.ndarray:
-        """x (N,) for the present states; ``explain=False`` raises a cheap SingularCircuitError (no names)."""
-        e = self._entry(alpha)
-        if e is None:
-            e = self._factor(alpha, explain)
-        upd = None if e["version"] == self.ckt.version else self._update(e)
-        if isinstance(upd, str):
-            e = self._factor(alpha, explain)
-            upd = None
-        self.counters["solves"] += 1
+    def _near(self, alpha):
+        """Cached coefficient nearest alpha within a factor 2 (None when there is none)."""
+        best, dist = None, math.log(2.0) + 1e-12
+        for a in self.entries:
+            if a > 0 and alpha > 0:
+                d = abs(math.log(alpha / a))
+                if d <= dist:
+                    best, dist = a, d
+        return best
+
+    def _apply(self, e, upd, b):
+        """M_e^-1 b for the present states (LU of the entry, Woodbury-corrected when ``upd``)."""
         y = e["lu"].solve(b)
         if upd is None:
             return y
@@ -157,6 +175,140 @@ class FactorCache:
         V, Z, S_lu = upd
         self.counters["woodbury_solves"] += 1
         return y - Z @ sla.lu_solve(S_lu, V @ y)
+
+    def _krylov(self, alpha, b, e, upd):
+        """GMRES on P^-1 (G + alpha C) x = P^-1 b with P = M_e (the cached coefficient's matrix, present states);
+        x or None when it does not reach ``krylov_tol`` (relative, preconditioned residual) in ``krylov_iters``."""
+        ckt = self.ckt
+        G, C = ckt.G, ckt.C
+
+        def op(v):
+            return self._apply(e, upd, G @ v + alpha * (C @ v))
+        x0 = self._apply(e, upd, b)
+        r = self._apply(e, upd, b - (G @ x0 + alpha * (C @ x0)))
+        scale = max(float(np.linalg.norm(x0)), 1e-300)
+        beta = float(np.linalg.norm(r))
+        if not np.isfinite(beta):
+            return None
+        if beta <= self.krylov_tol * scale:
+            return x0
+        m = self.krylov_iters
+        Vb = np.empty((m + 1, b.size))
+        H = np.zeros((m + 1, m))
+        Vb[0] = r / beta
+        for j in range(m):
+            w = op(Vb[j])
+            self.counters["krylov_iterations"] += 1
+            for i in range(j + 1):                       # modified Gram-Schmidt
+                H[i, j] = float(w @ Vb[i])
+                w -= H[i, j] * Vb[i]
+            H[j + 1, j] = float(np.linalg.norm(w))
+            e1 = np.zeros(j + 2)
+            e1[0] = beta
+            y, *_ = np.linalg.lstsq(H[:j + 2, :j + 1], e1, rcond=None)
+            res = float(np.linalg.norm(H[:j + 2, :j + 1] @ y - e1))
+            if not np.isfinite(res):
+                return None
+            if res <= self.krylov_tol * scale or H[j + 1, j] <= 1e-300:
+                return x0 + Vb[:j + 1].T @ y
+            Vb[j + 1] = w / H[j + 1, j]
+        return None
+
+    def solve(self, alpha: float, b: np.ndarray, explain: bool = True) -> np.ndarray:
+        """x (N,) for the present states; ``explain=False`` raises a cheap SingularCircuitError (no names)."""
+        e = self._entry(alpha)
+        if e is None and self.ckt.N >= self.krylov_min and self.uses.get(alpha, 0) < self.factor_after:
+            near = self._near(alpha)
+            if near is not None:
+                en = self.entries[near]
+                upd = None if en["version"] == self.ckt.version else self._update(en)
+                if not isinstance(upd, str):
+                    self.uses[alpha] = self.uses.get(alpha, 0) + 1
+                    x = self._krylov(alpha, b, en, upd)
+                    if x is not None:
+                        self.counters["solves"] += 1
+                        self.counters["krylov_solves"] += 1
+                        return x
+        if e is None:
+            e = self._factor(alpha, explain)
+        upd = None if e["version"] == self.ckt.version else self._update(e)
+        if isinstance(upd, str):
+            e = self._factor(alpha, explain)
+            upd = None
+        self.counters["solves"] += 1
+        return self._apply(e, upd, b)
+
+
+class _PLState:
+    """Vectorized bookkeeping of the piecewise-linear device states for the integrator: the state vector (int8,
+    one entry per device of ``ckt.pl``), the switching-function matrix ``ev`` (n_pl, N) on a fixed pattern whose
+    values are taken by state, and which functions measure a current. A switch then costs O(switched devices +
+    nnz), not Python loops over every device (164,000 diodes at 10,000 variables). Device objects and the
+    circuit's stamps are kept in step (``d.switch()``, ``ckt.restamp(switched)``)."""
+
+    def __init__(self, ckt):
+        self.ckt = ckt
+        pl = ckt.pl
+        n = len(pl)
+        self.st = np.fromiter((int(d.state) for d in pl), dtype=np.int8, count=n)
+        if n and not np.all((self.st == 0) | (self.st == 1)):
+            raise SimulationError("piecewise-linear devices with states other than 0/1 are not supported")
+        rows, cols, v0, v1 = [], [], [], []
+        self.cur0, self.cur1 = np.zeros(n, bool), np.zeros(n, bool)
+        is_node = ckt.is_node
+        for k, d in enumerate(pl):
+            s0 = d.state
+            ents = {}
+            for s in (0, 1):
+                d.state = s
+                idx, coef = d.event()
+                for i, c in zip(idx, coef):
+                    ents.setdefault(int(i), [0.0, 0.0])[s] += float(c)
+                (self.cur1 if s else self.cur0)[k] = any(not is_node[i] for i in idx)
+            d.state = s0
+            for i, (a, b) in ents.items():
+                rows.append(k)
+                cols.append(i)
+                v0.append(a)
+                v1.append(b)
+        r = np.array(rows, np.int64)
+        c = np.array(cols, np.int64)
+        order = np.lexsort((c, r))
+        self._r, self._c = r[order], c[order]
+        self._v0, self._v1 = np.array(v0, float)[order], np.array(v1, float)[order]
+        self._indptr = np.concatenate([[0], np.cumsum(np.bincount(self._r, minlength=n))]).astype(np.int64)
+        self.ev = self._build()
+
+    def _build(self):
+        data = np.where(self.st[self._r] == 1, self._v1, self._v0)
+        return sp.csr_matrix((data, self._c, self._indptr), shape=(self.st.size, self.ckt.N))
+
+    def key(self) -> bytes:
+        return self.st.tobytes()
+
+    def key_after(self, ks) -> bytes:
+        s = self.st.copy()
+        s[np.asarray(ks, int)] ^= 1
+        return s.tobytes()
+
+    def flip(self, ks) -> None:
+        ks = np.unique(np.asarray(ks, int))
+        if not ks.size:
+            return
+        pl = self.ckt.pl
+        devs = [pl[int(k)] for k in ks]
+        for d in devs:
+            d.switch()
+        self.st[ks] ^= 1
+        self.ckt.restamp(devs)
+        self.ev = self._build()
+
+    def set(self, key: bytes) -> None:
+        target = np.frombuffer(key, dtype=np.int8)
+        self.flip(np.flatnonzero(target != self.st))
+
+    def cur(self) -> np.ndarray:
+        return np.where(self.st == 1, self.cur1, self.cur0)
 
 
 class StiffEngine:
@@ -207,7 +359,6 @@ class StiffEngine:
     # ------------------------------------------------------------------------------------------ main loop
     def integrate(self, t_out, x0, rows_out, v_limit: float = V_LIMIT, q0=None):
         """q0 (N,): charge/flux vector C x(0-) to start from instead of C x0 (IC= with uic)."""
-        from circuitqp.sim.transient import _event_rows
         ckt = self.ckt
         t_out = np.asarray(t_out, float)
         rows_out = np.asarray(rows_out, int)
@@ -227,6 +378,8 @@ class StiffEngine:
         has_dyn = bool(dyn.any())
         is_node = ckt.is_node
         pl = bool(ckt.pl)
+        pls = _PLState(ckt) if pl else None
+        u_of = _source_vector(ckt)
         Y = np.full((rows_out.size, T), np.nan)
         Y[:, 0] = x0[rows_out]
         k_out = 1
@@ -237,8 +390,7 @@ class StiffEngine:
         def tols():
             if not pl:
                 return None
-            cur = self._cur_rows(ckt)
-            return np.where(cur, 1e-7 * imax + 1e-13, 1e-7 * vmax + 1e-9)
+            return np.where(pls.cur(), 1e-7 * imax + 1e-13, 1e-7 * vmax + 1e-9)
 
         def level(hh):
             """Largest ladder step hmax*2**-k <= hh."""
@@ -258,7 +410,7 @@ class StiffEngine:
         seg_out = [(0.0, x0[rows_out].copy())]  # output interpolation points of the present smooth segment
         h = restart_h(0.0)
         bi = 0
-        ev = _event_rows(ckt) if pl else None
+        ev = pls.ev if pl else None
         tol = tols()
         while t < tstop * (1 - 1e-13):
             while bi < len(bps) and bps[bi] <= t * (1 + 1e-13):
@@ -290,33 +442,32 @@ class StiffEngine:
                     xp = x_old
                 alpha = a0 / h
                 Ch = q0 if (q0 is not None and t == 0.0 and not order2) else C @ hist
-                rhs = ckt.u(t + h) + Ch * (1.0 / h)
+                rhs = u_of(t + h) + Ch * (1.0 / h)
                 try:
-                    if tried and ckt.states() in singular_sets:
+                    if tried and pls.key() in singular_sets:
                         raise _SingularState("known singular state set")
                     xn = self._solve(alpha, rhs, xp, t + h, explain=not tried)
                 except SingularCircuitError:
                     if not tried:
                         raise
                     if len(singular_sets) < 10000:
-                        singular_sets.add(ckt.states())
+                        singular_sets.add(pls.key())
                     if len(last_flip[1]) > 1:
                         # a simultaneous switch made the circuit singular (e.g. two parallel ideal diodes both
                         # conducting): switch only the most violated of them instead
-                        ckt.set_states(last_flip[0])
-                        ckt.pl[last_flip[2]].switch()
-                        ckt.sync()
+                        pls.set(last_flip[0])
+                        pls.flip([last_flip[2]])
                         last_flip = (last_flip[0], [last_flip[2]], last_flip[2])
-                        ev = _event_rows(ckt)
+                        ev = pls.ev
                         tol = tols()
                         flips += 1
                         continue
                     # the switched state set makes the circuit singular (e.g. a conducting ideal diode across a
                     # voltage source): inadmissible; take the least-violating state set tried at this time point
                     best = min(tried, key=lambda z: z[0])
-                    ckt.set_states(best[1])
+                    pls.set(best[1])
                     xn, h, hit = best[2], best[3], best[4]
-                    ev = _event_rows(ckt)
+                    ev = pls.ev
                     tol = tols()
                     self.counters["forced"] += 1
                     self.counters["singular_states"] = self.counters.get("singular_states", 0) + 1
@@ -350,25 +501,23 @@ class StiffEngine:
                             self.counters["rejected"] += 1
                             continue
                         viol = float(np.sum(np.maximum(-g, 0.0) / tol))
-                        key = ckt.states()
+                        key = pls.key()
                         tried.append((viol, key, xn, h, hit))
                         seen.add(key)
                         at0 = np.flatnonzero(bad)[start]
                         worst = int(at0[np.argmin(g[at0] / tol[at0])])
                         last_flip = (key, list(at0), worst)
-                        for k in at0:
-                            ckt.pl[k].switch()
-                        newkey = ckt.states()
+                        newkey = pls.key_after(at0)
                         if flips >= self.max_flips or newkey in seen:
                             best = min(tried, key=lambda z: z[0])
-                            ckt.set_states(best[1])
+                            pls.set(best[1])
                             xn, h, hit = best[2], best[3], best[4]
-                            ev = _event_rows(ckt)
+                            ev = pls.ev
                             tol = tols()
                             self.counters["forced"] += 1
                         else:
-                            ckt.sync()
-                            ev = _event_rows(ckt)
+                            pls.flip(at0)
+                            ev = pls.ev
                             tol = tols()
                             flips += 1
                             switched = True
@@ -446,24 +595,33 @@ class StiffEngine:
             Y[:, k_out:] = np.nan
         return Y, x, info
 
-    @staticmethod
-    def _cur_rows(ckt):
-        """Per PL device: does its present switching function measure a current (True) or a voltage?"""
-        tab = ckt.__dict__.get("_cur_tab")
-        if tab is None:
-            tab = {}
-            for k, d in enumerate(ckt.pl):
-                s0 = d.state
-                for s in (0, 1):
-                    d.state = s
-                    tab[(k, s)] = any(not ckt.is_node[i] for i in d.event()[0])
-                d.state = s0
-            ckt._cur_tab = tab
-            ckt._cur_tab01 = (np.array([tab[(k, 0)] for k in range(len(ckt.pl))], bool),
-                              np.array([tab[(k, 1)] for k in range(len(ckt.pl))], bool))
-        st = np.fromiter((d.state for d in ckt.pl), dtype=np.int64, count=len(ckt.pl))
-        t0, t1 = ckt._cur_tab01
-        return np.where(st == 1, t1, t0)
+
+def _source_vector(ckt):
+    """u(t) = U w(t) (N,) as ``ckt.u`` computes it, with the DC sources folded into one constant vector and only
+    the time-varying waves evaluated per call (``ckt.u`` costs O(#sources) Python per call, and an array has
+    thousands of DC sources); after the last corner of every PWL wave (and no other time-varying wave) u is the
+    constant u(t_end)."""
+    from circuitqp.netlist.waveforms import PWL, Waveform
+    waves = list(ckt.waves)
+    var = [k for k, w in enumerate(waves) if type(w) is not Waveform]
+    if not var:
+        u0 = ckt.u(0.0)
+        return lambda t: u0
+    w0 = np.array([w.dc if type(w) is Waveform else 0.0 for w in waves])
+    U = ckt.U.tocsc()
+    u_dc = U @ w0
+    Uv = U[:, var].tocsr()
+    vw = [waves[k] for k in var]
+    t_const = max(float(w.t[-1]) if isinstance(w, PWL) else np.inf for w in vw)
+    end = {}
+
+    def u(t):
+        if t >= t_const:
+            if "u" not in end:
+                end["u"] = u_dc + Uv @ np.array([w.value(t_const) for w in vw])
+            return end["u"]
+        return u_dc + Uv @ np.array([w.value(t) for w in vw])
+    return u
 
 
 def _interp(pts, t):

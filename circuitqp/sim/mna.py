@@ -1,4 +1,4 @@
-"""Device-blind sparse modified nodal analysis and the descriptor-system reduction used by the exact engine.
+"""The one MNA kernel: device-blind sparse modified nodal analysis, for the transient engines and the DC.
 
 ``Circuit(netlist)`` builds the devices (``circuitqp.devices``), lets each allocate its unknowns, records the
 sparse pattern of G (conductance) and C (capacitance) once, and restamps only values afterwards
@@ -7,40 +7,26 @@ sparse pattern of G (conductance) and C (capacitance) once, and restamps only va
     C x'(t) + G x(t) + f(x) = U w(t),       w(t) = source waveforms (m,), f = nonlinear device currents.
 
 ``Circuit.reduce(states)`` turns the linear (or piecewise-linear, for fixed device states) system into an explicit
-ODE on its dynamic subspace, y' = A y + B w + Bd w', with every unknown an affine function of (y, w, w', w''):
+ODE on its dynamic subspace (circuitqp.sim.reduce: one algorithm over dense or sparse matrices).
 
-1. *Voltage constraints are eliminated* (V sources, VCVS outputs, ideal diodes that conduct): rows that fix a node
-   combination, whose branch current enters only node equations. The constrained nodes are substituted
-   (x_nodes = P x_free + Q w) and the branch currents drop out of the combined node equations (L^T). This is the
-   "supernode" of nodal analysis; it removes the capacitor/voltage-source loops that an ideal diode closing
-   between two capacitive nets would otherwise create (index-2).
-2. *Index-1 split*: the reduced capacitance matrix is factored (SVD on its nonzero block); its range gives the
-   dynamic coordinates y, its null space and the capacitor-free unknowns are algebraic and solved by sparse LU.
+``PortSystem.from_netlist(netlist)`` is the same kernel in the form the exact piecewise-linear DC needs
+(circuitqp.sim.dc): the devices' own stamps with C open, L short and every ideal diode a port, assembled per
+device class in one vectorized batch (a batch device is the factory's device with array-valued name, nets and
+value, checked against two one-by-one stamps before use).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from circuitqp import devices as devmod
 from circuitqp.devices.base import JacobianStamper, SetupContext, Stamper
-from circuitqp.errors import SimulationError, SingularCircuitError
-
-
-class HigherIndexError(SingularCircuitError):
-    """The circuit is a differential-algebraic system of index >= 2: some node voltages (``nets``) are fixed by
-    no conductance or capacitance of their own and act as algebraic multipliers of capacitive nets (``coupled``).
-    Not a floating node: the MNA matrices G + s C are regular, but the exact engine's index-1 split does not
-    apply (``transient(method="auto")`` falls back to BDF and the stability verdict to the (G, C) pencil)."""
-
-    def __init__(self, message, nets=(), coupled=()):
-        super().__init__(message)
-        self.nets = list(nets)
-        self.coupled = list(coupled)
+from circuitqp.errors import NetlistError, SimulationError, SingularCircuitError
+from circuitqp.sim.reduce import (DENSE_MAX, HigherIndexError, Reduced, constraint_rows,  # noqa: F401 (re-exports)
+                                  reduce_dense, reduce_descriptor)
 
 
 def _pattern(rows, cols, n):
@@ -255,10 +241,10 @@ class Circuit:
     def null_names(self, M, cols=None, top: int = 5) -> list:
         """Unknowns taking part most in the (near) null space of M (names of columns ``cols``)."""
         cols = list(range(M.shape[1])) if cols is None else list(cols)
-        A = M.toarray() if sp.issparse(M) else np.asarray(M)
-        if A.size == 0:
+        if M.shape[0] == 0 or M.shape[1] == 0:
             return []
-        if A.shape[0] <= 2500:
+        if M.shape[0] <= 2500:
+            A = M.toarray() if sp.issparse(M) else np.asarray(M)   # dense only when small (50k unknowns: 20 GB)
             _, s, vt = np.linalg.svd(A)
             v = np.abs(vt[-1])
         else:  # pragma: no cover - large circuits: inverse iteration with a shift
@@ -279,550 +265,366 @@ class Circuit:
 
 
 # ============================================================================================================
-@dataclass
-class Reduced:
-    """y' = A y + B w + Bd w' (r dynamic coordinates); full unknowns x = Oy y + Ow w + Od w' + Odd w''.
+# DC port form of the same kernel (the exact piecewise-linear DC, circuitqp.sim.dc)
+class _One:
+    """Netlist stand-in holding one component (to ask the device factory which device a component makes)."""
 
-    ``ysel``/``yproj``: y = yproj @ x[ysel] maps a full solution to these coordinates (continuity at switches)."""
-
-    A: np.ndarray
-    B: np.ndarray
-    Bd: np.ndarray
-    Oy: np.ndarray
-    Ow: np.ndarray
-    Od: np.ndarray
-    Odd: np.ndarray
-    ysel: np.ndarray
-    yproj: np.ndarray
-    info: dict = field(default_factory=dict)
-
-    @property
-    def r(self) -> int:
-        return self.A.shape[0]
-
-    def y_from_x(self, x: np.ndarray) -> np.ndarray:
-        return self.yproj @ x[self.ysel]
-
-    def x_of(self, y, w, wd, wdd) -> np.ndarray:
-        return self.Oy @ y + self.Ow @ w + self.Od @ wd + self.Odd @ wdd
+    def __init__(self, c, models, options):
+        self.components, self.models, self.options = [c], models, options
 
 
-def _dense(M):
-    return M.toarray() if sp.issparse(M) else np.asarray(M)
+class no_gc:
+    """Context manager pausing the cyclic garbage collector (restored on exit): assembling a large circuit creates
+    hundreds of thousands of small acyclic objects, and each automatic collection would traverse the whole heap."""
+
+    def __enter__(self):
+        import gc
+        self.was = gc.isenabled()
+        gc.disable()
+        return self
+
+    def __exit__(self, *exc):
+        import gc
+        if self.was:
+            gc.enable()
+        return False
 
 
-def _pivot_columns(K: np.ndarray, tol: float = 1e-10):
-    """Column pivots (c,) of a full-row-rank K (c, n) by QR with column pivoting; None when rank-deficient."""
-    c = K.shape[0]
-    if c == 0:
-        return np.zeros(0, int)
-    _, R, piv = sla.qr(K, mode="economic", pivoting=True)
-    d = np.abs(np.diag(R))
-    if d.size < c or d.min() <= tol * max(d.max(), 1e-300):
-        return None
-    return piv[:c]
+class _BatchContext(SetupContext):
+    """SetupContext whose ``node``/``branch``/``internal`` also take arrays (a batch device allocates one unknown
+    per member). Extra unknowns are allocated provisionally and renumbered in component order afterwards, so the
+    unknown vector is the one a per-device setup in netlist order gives (nodes, then extra unknowns)."""
+
+    def __init__(self, nets: list):
+        super().__init__(nets)
+        self.n_nets = len(nets)
+        self.pos = None          # component position(s) of the device being set up (int or array)
+        self.extra_pos = []      # per provisional extra unknown: (component position, allocation sequence)
+        self.extra_names = []
+        self.extra_kinds = []
+        self._seq = 0
+
+    def node(self, net):
+        if isinstance(net, np.ndarray):
+            look = self.__dict__.get("_look")
+            if look is None:
+                look = self._look = dict(self.index)
+                look["0"] = -1
+            try:
+                return np.fromiter(map(look.__getitem__, net), np.int64, count=net.size)
+            except KeyError as exc:
+                raise NetlistError(f"unknown net {exc.args[0]!r}") from None
+        return super().node(net)
+
+    def _new(self, name, kind, owner):
+        raise AssertionError("allocated through branch/internal")  # pragma: no cover
+
+    def _alloc(self, fmt, owner, kind):
+        owners = np.atleast_1d(np.asarray(owner, dtype=object))
+        n = owners.size
+        k0 = self.n_nets + len(self.extra_names)
+        pos = np.broadcast_to(np.asarray(self.pos, np.int64), (n,))
+        self.extra_pos.extend(zip(pos.tolist(), range(self._seq, self._seq + n)))
+        self._seq += n
+        self.extra_names.extend(fmt(o) for o in owners)
+        self.extra_kinds.extend([kind] * n)
+        out = np.arange(k0, k0 + n, dtype=np.int64)
+        return out if isinstance(owner, np.ndarray) else int(out[0])
+
+    def branch(self, owner, label: str = ""):
+        tail = ":" + label if label else ""
+        return self._alloc(lambda o: f"I({o}{tail})", owner, "branch")
+
+    def internal(self, owner, label: str):
+        return self._alloc(lambda o: f"{str(o).lower()}#{label}", owner, "internal")
+
+    def renumber(self) -> np.ndarray:
+        """Map provisional index -> final index (identity on nodes; extra unknowns in component order)."""
+        m = len(self.extra_names)
+        order = sorted(range(m), key=self.extra_pos.__getitem__)
+        new = np.empty(self.n_nets + m, np.int64)
+        new[:self.n_nets] = np.arange(self.n_nets)
+        new[self.n_nets + np.asarray(order, np.int64)] = self.n_nets + np.arange(m)
+        self.names = self.names[:self.n_nets] + [self.extra_names[i] for i in order]
+        self.kinds = self.kinds[:self.n_nets] + [self.extra_kinds[i] for i in order]
+        return new
 
 
-def _splu(M):
-    """Sparse LU or None when (numerically) singular."""
-    try:
-        lu = spla.splu(sp.csc_matrix(M))
-    except RuntimeError:
-        return None
-    d = np.abs(lu.U.diagonal())
-    if d.size and d.min() <= 1e-13 * max(d.max(), 1e-300):
-        return None
-    return lu
+class _BatchStamper(Stamper):
+    """Stamper accepting array arguments (one entry per batch member) and recording, per entry, the component
+    position and the call's slot, so the entries can be summed in the order of a per-device loop."""
+
+    def __init__(self):
+        super().__init__()
+        self.pos = None
+        self._slot = 0
+        self.gk, self.ck = [], []
+
+    def start(self, pos):
+        self.pos, self._slot = pos, 0
+
+    def _put(self, M, keys, i, j, v):
+        i, j, v = np.broadcast_arrays(np.asarray(i, np.int64), np.asarray(j, np.int64), np.asarray(v, float))
+        p = np.broadcast_to(np.asarray(self.pos, np.int64), i.shape)
+        keep = (i >= 0) & (j >= 0)
+        M[0].append(i[keep].reshape(-1)), M[1].append(j[keep].reshape(-1)), M[2].append(v[keep].reshape(-1))
+        keys.append((p[keep] * 64 + self._slot).reshape(-1))
+        self._slot += 1
+        if self._slot > 64:  # pragma: no cover - no device stamps that many entries
+            raise SimulationError("a device stamped more than 64 entries")
+
+    def g(self, i, j, v) -> None:
+        self._put(self.G, self.gk, i, j, v)
+
+    def c(self, i, j, v) -> None:
+        self._put(self.C, self.ck, i, j, v)
 
 
-def _solve(lu, B):
-    """lu.solve for a dense or sparse right-hand side block (returns dense)."""
-    B = _dense(B)
-    if B.size == 0:
-        return np.zeros(B.shape)
-    return lu.solve(B) if B.ndim == 1 else lu.solve(np.asfortranarray(B))
+def _cat(parts, dtype):
+    return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
 
 
-def constraint_rows(ckt: Circuit, G: sp.csr_matrix, C: sp.csr_matrix) -> np.ndarray:
-    """Branch rows that are pure voltage constraints (no capacitance, own current absent from its row, current
-    entering node equations only)."""
-    is_node = ckt.is_node
-    Gd = G.copy()
-    Gd.eliminate_zeros()
-    Gdc = Gd.tocsc()
-    Cd = C.copy()
-    Cd.eliminate_zeros()
-    c_rows = np.diff(Cd.indptr) > 0
-    c_cols = np.diff(Cd.tocsc().indptr) > 0
-    rc = []
-    for r in np.flatnonzero(~is_node):
-        if c_rows[r] or c_cols[r]:
-            continue
-        cols = Gd.indices[Gd.indptr[r]:Gd.indptr[r + 1]]
-        if cols.size == 0 or r in cols or not np.all(is_node[cols]):
-            continue
-        rows = Gdc.indices[Gdc.indptr[r]:Gdc.indptr[r + 1]]
-        if rows.size == 0 or not np.all(is_node[rows]):
-            continue
-        rc.append(r)
-    return np.array(rc, dtype=int)
-
-
-DENSE_MAX = 1200   # unknowns up to which the reduction works on dense arrays (no sparse-call overhead)
-
-
-def _constraint_rows_dense(is_node, Gd, Cd):
-    br = np.flatnonzero(~is_node)
-    if br.size == 0:
-        return np.zeros(0, int)
-    nz = Gd[br] != 0                                   # (nb, N)
-    ok = ~np.any(Cd[br] != 0, axis=1) & ~np.any(Cd[:, br] != 0, axis=0)
-    ok &= ~nz[np.arange(br.size), br]                  # own current absent from its row
-    ok &= np.any(nz, axis=1) & ~np.any(nz[:, ~is_node], axis=1)
-    colnz = Gd[:, br] != 0                             # (N, nb)
-    ok &= np.any(colnz, axis=0) & ~np.any(colnz[~is_node], axis=0)
-    return br[ok]
-
-
-def reduce_dense(ckt: Circuit, G, C, want_currents=None) -> "Reduced":
-    """``reduce_descriptor`` on dense arrays (same algorithm; for circuits up to DENSE_MAX unknowns)."""
-    N, m = ckt.N, ckt.m
-    is_node = ckt.is_node
-    if G is ckt.G and C is ckt.C:
-        Gd, Cd = ckt.dense()
+def _batch_devices(nl, batch: bool = True) -> list:
+    """(device, component positions) pairs for every component of ``nl``, every D an ideal diode. Components of
+    one kind and model without a waveform form one *batch device*: the device the factory
+    (``circuitqp.devices.build``) makes for the first of them, with ``name``, ``nets`` and ``value`` replaced by
+    arrays over the group, so that its own ``setup``/``stamp``/``sources`` stamp the whole group at once. A device
+    class whose methods are not elementwise (a two-member trial raises) is stamped per component instead."""
+    from circuitqp import devices as devmod
+    models = getattr(nl, "models", None) or {}
+    options = getattr(nl, "options", None) or {}
+    comps = nl.components
+    groups, single = {}, []
+    if batch:
+        keys = [(c.kind, c.model) if c.wave is None else None for c in comps]
+        code = {k: i for i, k in enumerate(dict.fromkeys(keys))}          # groups in first-appearance order
+        codes = np.fromiter(map(code.__getitem__, keys), np.int64, count=len(keys))
+        order = np.argsort(codes, kind="stable")
+        cuts = np.searchsorted(codes[order], np.arange(len(code) + 1))
+        for key, i in code.items():
+            groups[key] = order[cuts[i]:cuts[i + 1]].tolist()
+        single = groups.pop(None, [])
     else:
-        Gd, Cd = _dense(G), _dense(C)
-    Ud = ckt.__dict__.get("_Ud")
-    if Ud is None or Ud.shape != (N, m):
-        Ud = ckt._Ud = _dense(ckt.U)
-    rc = _constraint_rows_dense(is_node, Gd, Cd)
-    nodes = np.flatnonzero(is_node)
-    kmask = ~is_node                                   # branch unknowns that are not constraints (sorted)
-    kmask[rc] = False
-    keep = np.flatnonzero(kmask)
-    nn, c = nodes.size, rc.size
-    key = ("dense", rc.tobytes(), Gd[rc].tobytes())
-    cache = ckt.__dict__.setdefault("_elim_cache", {})
-    hit = cache.get(key)
-    if hit is None:
-        if c:
-            K = Gd[np.ix_(rc, nodes)]
-            active = np.flatnonzero(np.any(K != 0, axis=0))
-            pv = _pivot_columns(K[:, active])
-            if pv is None:
-                raise SingularCircuitError("voltage constraints are not independent (a loop of voltage sources, "
-                                           "VCVS outputs or conducting ideal diodes) among: "
-                                           + ", ".join(dict.fromkeys(ckt.owner[r] for r in rc[:8])))
-            piv = active[pv]
-            Bj = Gd[np.ix_(nodes, rc)]
-            activer = np.flatnonzero(np.any(Bj != 0, axis=1))
-            pr = _pivot_columns(Bj[activer].T)
-            if pr is None:
-                raise SingularCircuitError("branch currents of voltage constraints are not independent: "
-                                           + ", ".join(ckt.owner[r] for r in rc[:6]))
-            prow = activer[pr]
-            free = np.setdiff1d(np.arange(nn), piv)
-            nonp = np.setdiff1d(np.arange(nn), prow)
-            Kp_lu = sla.lu_factor(K[:, piv])
-            Bp = Bj[prow]
-            Bp_lu = sla.lu_factor(Bp)
-            PK = -sla.lu_solve(Kp_lu, K[:, free])
-            QK = sla.lu_solve(Kp_lu, Ud[rc])
-            W = sla.lu_solve(Bp_lu, Bj[nonp].T, trans=1).T if nonp.size else np.zeros((0, c))
-        else:
-            piv = prow = np.zeros(0, int)
-            free = nonp = np.arange(nn)
-            PK = np.zeros((0, nn))
-            QK = np.zeros((0, m))
-            W = np.zeros((nn, 0))
-            Bp_lu = None
-        hit = (piv, prow, free, nonp, PK, QK, W, Bp_lu)
-        if len(cache) > 256:
-            cache.clear()
-        cache[key] = hit
-    piv, prow, free, nonp, PK, QK, W, Bp_lu = hit
-    nf, nk = free.size, keep.size
-    nh = nf + nk
-    colsel = np.concatenate([nodes[free], keep])       # x_hat -> full: identity part of Pm
-    rowsel = np.concatenate([nodes[nonp], keep])       # Lt identity part
-    pivn, prown = nodes[piv], nodes[prow]
-
-    def right(X):          # X @ Pm   (X: (k, N)) -> (k, nh)
-        out = X[:, colsel].copy()
-        if c:
-            out[:, :nf] += X[:, pivn] @ PK
-        return out
-
-    def left(X):           # Lt @ X   (X: (N, k)) -> (nh, k)
-        out = X[rowsel].copy()
-        if c and nonp.size:
-            out[:nf] -= W @ X[prown]
-        return out
-
-    Qm = np.zeros((N, m))
-    if c:
-        Qm[pivn] = QK
-    Gh = left(right(Gd))
-    Ch = left(right(Cd))
-    Uh = left(Ud - Gd @ Qm) if c else Ud[rowsel].copy()
-    Udh = -left(Cd @ Qm) if c else np.zeros((nh, m))
-    # ---- index-1 split
-    Dm = np.any(Ch != 0, axis=0) | np.any(Ch != 0, axis=1)
-    D = np.flatnonzero(Dm)
-    Nn = np.flatnonzero(~Dm)
-    CDD = Ch[np.ix_(D, D)]
-    U1, S1, V1, U0, V0 = _split_capacitance(CDD)
-    r = S1.size
-    n0 = V0.shape[1]
-    nz = nh - r
-    GDD, GDN = Gh[np.ix_(D, D)], Gh[np.ix_(D, Nn)]
-    GND, GNN = Gh[np.ix_(Nn, D)], Gh[np.ix_(Nn, Nn)]
-    if n0 == 0:
-        Mzz, Mzy, LzU, LzUd = GNN, GND @ V1, Uh[Nn], Udh[Nn]
-    else:
-        Mzz = np.block([[U0.T @ GDD @ V0, U0.T @ GDN], [GND @ V0, GNN]])
-        Mzy = np.vstack([U0.T @ GDD @ V1, GND @ V1])
-        LzU = np.vstack([U0.T @ Uh[D], Uh[Nn]])
-        LzUd = np.vstack([U0.T @ Udh[D], Udh[Nn]])
-    if nz:
-        try:
-            lu, pivs = sla.lu_factor(Mzz, check_finite=False)
-            dg = np.abs(np.diag(lu))
-            bad = dg.min() <= 1e-13 * max(dg.max(), 1e-300)
-        except (ValueError, np.linalg.LinAlgError):
-            bad = True
-        if bad:
-            cols = [int(colsel[Nn[j]]) for j in range(Nn.size)]
-            if n0:
-                cols = [int(colsel[D[np.argmax(np.abs(V0[:, j]))]]) for j in range(n0)] + cols
-            Gyz = (U1.T @ (np.hstack([GDD @ V0, GDN]) if n0 else GDN)) if S1.size else np.zeros((0, nz))
-            ycols = [int(colsel[D[np.argmax(np.abs(V1[:, i]))]]) for i in range(S1.size)]
-            _raise_singular(ckt, Mzz, cols, Gyz, ycols)
-        Z = sla.lu_solve((lu, pivs), np.hstack([Mzy, LzU, LzUd]), check_finite=False)
-        Zy, Zw, Zd = Z[:, :r], Z[:, r:r + m], Z[:, r + m:]
-    else:
-        Zy, Zw, Zd = np.zeros((0, r)), np.zeros((0, m)), np.zeros((0, m))
-    if r:
-        GyD = U1.T @ GDD
-        GyN = U1.T @ GDN
-        Gyz = np.hstack([GyD @ V0, GyN]) if n0 else GyN
-        Sinv = (1.0 / S1)[:, None]
-        A = -Sinv * (GyD @ V1 - Gyz @ Zy)
-        B = Sinv * (U1.T @ Uh[D] - Gyz @ Zw)
-        Bd = Sinv * (U1.T @ Udh[D] - Gyz @ Zd)
-    else:
-        A = np.zeros((0, 0))
-        B = Bd = np.zeros((0, m))
-    Xy = np.zeros((nh, r))
-    Xw = np.zeros((nh, m))
-    Xd = np.zeros((nh, m))
-    if r:
-        Xy[D] = V1
-    if n0:
-        Xy[D] -= V0 @ Zy[:n0]
-        Xw[D] += V0 @ Zw[:n0]
-        Xd[D] += V0 @ Zd[:n0]
-    Xy[Nn] = -Zy[n0:]
-    Xw[Nn] = Zw[n0:]
-    Xd[Nn] = Zd[n0:]
-
-    def pm(X):             # Pm @ X  (X: (nh, k)) -> (N, k)
-        out = np.zeros((N, X.shape[1]))
-        out[colsel] = X
-        if c:
-            out[pivn] = PK @ X[:nf]
-        return out
-
-    Oy, Ow, Od = pm(Xy), pm(Xw) + Qm, pm(Xd)
-    Odd = np.zeros((N, m))
-    if c:
-        if want_currents is None:
-            want = ckt.__dict__.get("_want")
-            if want is None:
-                want = {d.find_branch() for d in ckt.pl if d.find_branch() is not None}
-                want |= {d.find_branch() for d in ckt.devices if d.branch_kind == "source"}
-                ckt._want = want
-        else:
-            want = set(want_currents)
-        sel = np.array([k for k, rr in enumerate(rc) if rr in want], dtype=int)
-        if sel.size:
-            # C_p x' + G_p x = U_p w on the pivot rows gives the branch currents; x' = Oy y' + Ow w' + Od w''
-            # with y' = A y + B w + Bd w'. Products are associated as (C_p Oy) A (c x N x r, then c x r x r)
-            # instead of C_p (Oy A) (N x r x r): same quantity, a fraction of the flops.
-            Cp = Cd[prown]
-            Gp = Gd[prown].copy()
-            Gp[:, rc] = 0.0
-            Up = Ud[prown]
-            Ox = np.hstack([Oy, Ow, Od])
-            CO = Cp @ Ox
-            COy, COw, COd = CO[:, :r], CO[:, r:r + m], CO[:, r + m:]
-            GO = Gp @ Ox
-            GOy, GOw, GOd = GO[:, :r], GO[:, r:r + m], GO[:, r + m:]
-            if r:
-                cdy, cdw, cdd = COy @ A, COy @ B, COy @ Bd + COw
-            else:
-                cdy, cdw, cdd = np.zeros((c, 0)), np.zeros((c, m)), COw
-            rhs = np.hstack([-cdy - GOy, Up - cdw - GOw, -cdd - GOd, -COd])
-            J = sla.lu_solve(Bp_lu, rhs)
-            Oy[rc[sel]] = J[sel, :r]
-            Ow[rc[sel]] = J[sel, r:r + m]
-            Od[rc[sel]] = J[sel, r + m:r + 2 * m]
-            Odd[rc[sel]] = J[sel, r + 2 * m:]
-    ysel = colsel[D] if D.size else np.zeros(0, int)
-    yproj = V1.T if r else np.zeros((0, D.size))
-    return Reduced(A=A, B=B, Bd=Bd, Oy=Oy, Ow=Ow, Od=Od, Odd=Odd, ysel=ysel, yproj=yproj,
-                   info={"constraints": int(c), "dynamic": int(r), "algebraic": int(nz), "unknowns": int(N)})
-
-
-def _split_capacitance(CDD: np.ndarray) -> tuple:
-    """SVD split of the dynamic block CDD (k, k) = U1 diag(S1) V1^T + (rank-deficient part spanned by U0, V0):
-    returns (U1, S1, V1, U0, V0); a diagonal CDD is split by its entries without an SVD."""
-    k = CDD.shape[0]
-    if k == 0:
-        z = np.zeros((0, 0))
-        return z, np.zeros(0), z, z, z
-    if np.count_nonzero(CDD - np.diag(np.diag(CDD))) == 0:
-        dv = np.diag(CDD)
-        ok = np.abs(dv) > 1e-14 * np.abs(CDD).max(initial=0.0)
-        E = np.eye(k)
-        return E[:, ok], dv[ok], E[:, ok], E[:, ~ok], E[:, ~ok]
-    Uc, sv, Vt = np.linalg.svd(CDD)
-    ok = sv > 1e-12 * sv.max()
-    return Uc[:, ok], sv[ok], Vt[ok].T, Uc[:, ~ok], Vt[~ok].T
-
-
-def _eliminate(ckt, G, U, rc):
-    """Constraint elimination (depends only on the constraint rows and their values; cached per circuit)."""
-    N, m = ckt.N, ckt.m
-    is_node = ckt.is_node
-    nodes = np.flatnonzero(is_node)
-    keep = np.setdiff1d(np.flatnonzero(~is_node), rc)
-    nn, c = nodes.size, rc.size
-    Gn = G[nodes]
-    Bp_lu = None
-    # ---- 1. eliminate voltage constraints: x_nodes = P xf + Q w, node equations combined by L^T -------------
-    if c:
-        K = G[rc][:, nodes].tocsc()                          # (c, nn)
-        active = np.flatnonzero(np.diff(K.indptr) > 0)
-        pv = _pivot_columns(_dense(K[:, active]))
-        if pv is None:
-            raise SingularCircuitError("voltage constraints are not independent (a loop of voltage sources, "
-                                       "VCVS outputs or conducting ideal diodes) among: "
-                                       + ", ".join(dict.fromkeys(ckt.owner[r] for r in rc[:8])))
-        piv = active[pv]
-        Bj = Gn[:, rc].tocsr()                                 # (nn, c)
-        activer = np.flatnonzero(np.diff(Bj.indptr) > 0)
-        pr = _pivot_columns(_dense(Bj[activer]).T)
-        if pr is None:
-            raise SingularCircuitError("branch currents of voltage constraints are not independent: "
-                                       + ", ".join(ckt.owner[r] for r in rc[:6]))
-        prow = activer[pr]
-    else:
-        piv = prow = np.zeros(0, int)
-    free = np.setdiff1d(np.arange(nn), piv)
-    nonp = np.setdiff1d(np.arange(nn), prow)
-    nf, nk = free.size, keep.size
-    nh = nf + nk
-    full_of_hat = np.concatenate([nodes[free], keep])
-    if c:
-        Kp_lu = _splu(K[:, piv])
-        Bp_lu = _splu(Bj[prow])
-        if Kp_lu is None or Bp_lu is None:
-            raise SingularCircuitError("singular voltage-constraint block among: "
-                                       + ", ".join(dict.fromkeys(ckt.owner[r] for r in rc[:8])))
-        PK = -_solve(Kp_lu, K[:, free])                      # (c, nf)
-        QK = _solve(Kp_lu, U[rc])                            # (c, m)
-        WT = Bp_lu.solve(np.asfortranarray(_dense(Bj[nonp]).T), trans="T") if nonp.size else np.zeros((c, 0))
-        PKs = sp.csr_matrix(np.where(np.abs(PK) > 1e-300, PK, 0.0))
-        # Pm (N, nh)
-        pm_rows = np.concatenate([nodes[free], keep, np.repeat(nodes[piv], PKs.getnnz(axis=1))])
-        pm_cols = np.concatenate([np.arange(nf), nf + np.arange(nk), PKs.indices])
-        pm_vals = np.concatenate([np.ones(nf + nk), PKs.data])
-        Pm = sp.csr_matrix((pm_vals, (pm_rows, pm_cols)), shape=(N, nh))
-        Qm = np.zeros((N, m))
-        Qm[nodes[piv]] = QK
-        WTs = sp.csr_matrix(np.where(np.abs(WT) > 1e-300, WT, 0.0))   # (c, nf): W = WT.T
-        W = WTs.T.tocsr()
-        lt_rows = np.concatenate([np.arange(nf), nf + np.arange(nk), np.repeat(np.arange(nf), W.getnnz(axis=1))])
-        lt_cols = np.concatenate([nodes[nonp], keep, nodes[prow][W.indices]])
-        lt_vals = np.concatenate([np.ones(nf + nk), -W.data])
-        Lt = sp.csr_matrix((lt_vals, (lt_rows, lt_cols)), shape=(nh, N))
-    else:
-        Pm = sp.csr_matrix((np.ones(nh), (full_of_hat, np.arange(nh))), shape=(N, nh))
-        Lt = Pm.T.tocsr()
-        Qm = np.zeros((N, m))
-    return (nodes, keep, nn, c, piv, prow, free, nonp, nf, nk, nh, full_of_hat, Pm, Lt, Qm, Bp_lu)
-
-
-def reduce_descriptor(ckt: Circuit, G: sp.csr_matrix, C: sp.csr_matrix, want_currents=None,
-                      dense: bool | None = None) -> Reduced:
-    """See ``Circuit.reduce``. ``want_currents``: eliminated branch currents to reconstruct (default: those of
-    piecewise-linear devices and V sources). Small circuits (<= DENSE_MAX unknowns, or ``dense=True``) use the
-    dense implementation of the same algorithm. Raises SingularCircuitError naming the nets of a floating node or
-    a source loop."""
-    if dense or (dense is None and ckt.N <= DENSE_MAX):
-        return reduce_dense(ckt, G, C, want_currents)
-    N, m = ckt.N, ckt.m
-    U = ckt.U.tocsr()
-    is_node = ckt.is_node
-    G = sp.csr_matrix(G)
-    C = sp.csr_matrix(C)
-    rc = constraint_rows(ckt, G, C)
-    key = (rc.tobytes(), G[rc].tocsr().data.tobytes() if rc.size else b"",
-           G[rc].tocsr().indices.tobytes() if rc.size else b"")
-    cache = ckt.__dict__.setdefault("_elim_cache", {})
-    hit = cache.get(key)
-    if hit is None:
-        hit = _eliminate(ckt, G, U, rc)
-        if len(cache) > 256:
-            cache.clear()
-        cache[key] = hit
-    (nodes, keep, nn, c, piv, prow, free, nonp, nf, nk, nh, full_of_hat, Pm, Lt, Qm, Bp_lu) = hit
-    Qms = sp.csr_matrix(Qm)
-    Gh = (Lt @ G @ Pm).tocsr()
-    Ch = (Lt @ C @ Pm).tocsr()
-    Ch.eliminate_zeros()
-    Uh = _dense(Lt @ (U - G @ Qms))
-    Udh = -_dense(Lt @ (C @ Qms))
-    # ---- 2. index-1 split -----------------------------------------------------------------------------------
-    Dm = np.zeros(nh, bool)
-    Dm[np.diff(Ch.indptr) > 0] = True
-    Dm[np.diff(Ch.tocsc().indptr) > 0] = True
-    D = np.flatnonzero(Dm)
-    Nn = np.flatnonzero(~Dm)
-    CDD = _dense(Ch[D][:, D])
-    U1, S1, V1, U0, V0 = _split_capacitance(CDD)
-    r = S1.size
-    n0 = V0.shape[1]
-    nz = nh - r
-    GhD = Gh[D]
-    GhN = Gh[Nn]
-    # algebraic block (rows: U0^T D-rows, N-rows; cols: V0 D-cols, N-cols)
-    if n0 == 0:
-        Mzz = GhN[:, Nn]
-        Mzy = _dense(GhN[:, D]) @ V1 if r else np.zeros((Nn.size, 0))
-        LzU = Uh[Nn]
-        LzUd = Udh[Nn]
-    else:
-        GDD, GDN = _dense(GhD[:, D]), _dense(GhD[:, Nn])
-        GND, GNN = _dense(GhN[:, D]), _dense(GhN[:, Nn])
-        Mzz = sp.csr_matrix(np.block([[U0.T @ GDD @ V0, U0.T @ GDN], [GND @ V0, GNN]]))
-        Mzy = np.vstack([U0.T @ GDD @ V1, GND @ V1])
-        LzU = np.vstack([U0.T @ Uh[D], Uh[Nn]])
-        LzUd = np.vstack([U0.T @ Udh[D], Udh[Nn]])
-    if nz:
-        lu = _splu(Mzz)
-        if lu is None:
-            cols = [int(full_of_hat[Nn[j]]) for j in range(Nn.size)]
-            if n0:
-                cols = [int(full_of_hat[D[np.argmax(np.abs(V0[:, j]))]]) for j in range(n0)] + cols
-            Gyz = None
-            if r and nz <= 4000:
-                GyN_ = U1.T @ _dense(GhD[:, Nn]) if Nn.size else np.zeros((r, 0))
-                Gyz = np.hstack([U1.T @ _dense(GhD[:, D]) @ V0, GyN_]) if n0 else GyN_
-            ycols = [int(full_of_hat[D[np.argmax(np.abs(V1[:, i]))]]) for i in range(r)]
-            _raise_singular(ckt, Mzz, cols, Gyz, ycols)
-        Z = _solve(lu, np.hstack([Mzy, LzU, LzUd]))
-        Zy, Zw, Zd = Z[:, :r], Z[:, r:r + m], Z[:, r + m:]
-    else:
-        Zy, Zw, Zd = np.zeros((0, r)), np.zeros((0, m)), np.zeros((0, m))
-    # dynamic rows: U1^T (Gh_D x_hat)
-    if r:
-        GyD = U1.T @ _dense(GhD[:, D])
-        GyN = U1.T @ _dense(GhD[:, Nn]) if Nn.size else np.zeros((r, 0))
-        Gyy = GyD @ V1
-        Gyz = np.hstack([GyD @ V0, GyN]) if n0 else GyN
-        Sinv = (1.0 / S1)[:, None]
-        A = -Sinv * (Gyy - Gyz @ Zy)
-        B = Sinv * (U1.T @ Uh[D] - Gyz @ Zw)
-        Bd = Sinv * (U1.T @ Udh[D] - Gyz @ Zd)
-    else:
-        A = np.zeros((0, 0))
-        B = Bd = np.zeros((0, m))
-    # ---- 3. output maps: x_hat = Xy y + Xw w + Xd w'
-    Xy = np.zeros((nh, r))
-    Xw = np.zeros((nh, m))
-    Xd = np.zeros((nh, m))
-    if r:
-        Xy[D] = V1
-    zD, zN = (slice(0, n0), slice(n0, nz))
-    if n0:
-        Xy[D] -= V0 @ Zy[zD]
-        Xw[D] += V0 @ Zw[zD]
-        Xd[D] += V0 @ Zd[zD]
-    Xy[Nn] = -Zy[zN]
-    Xw[Nn] = Zw[zN]
-    Xd[Nn] = Zd[zN]
-    Oy = Pm @ Xy
-    Ow = Pm @ Xw + Qm
-    Od = Pm @ Xd
-    Odd = np.zeros((N, m))
-    if c:
-        if want_currents is None:
-            want = {d.find_branch() for d in ckt.pl if d.find_branch() is not None}
-            want |= {d.find_branch() for d in ckt.devices if d.branch_kind == "source"}
-        else:
-            want = set(want_currents)
-        sel = np.array([k for k, rr in enumerate(rc) if rr in want], dtype=int)
-        if sel.size:
-            # Bj[prow] j = U[prow] w - C[prow] x' - G[prow, not rc] x
-            rowsP = nodes[prow]
-            Cp = C[rowsP]
-            Gp = G[rowsP].tolil()
-            Gp[:, rc] = 0.0
-            Gp = Gp.tocsr()
-            Up = _dense(U[rowsP])
-            dy_y, dy_w, dy_d = (Oy @ A, Oy @ B, Oy @ Bd + Ow) if r else (np.zeros((N, 0)), 0 * Ow, Ow)
-            rhs = np.hstack([-(Cp @ dy_y) - Gp @ Oy, Up - Cp @ dy_w - Gp @ Ow, -(Cp @ dy_d) - Gp @ Od,
-                             -(Cp @ Od)])
-            J = Bp_lu.solve(np.asfortranarray(rhs))
-            Oy[rc[sel]] = J[sel, :r]
-            Ow[rc[sel]] = J[sel, r:r + m]
-            Od[rc[sel]] = J[sel, r + m:r + 2 * m]
-            Odd[rc[sel]] = J[sel, r + 2 * m:]
-    ysel = full_of_hat[D] if D.size else np.zeros(0, int)
-    yproj = V1.T if r else np.zeros((0, D.size))
-    return Reduced(A=A, B=B, Bd=Bd, Oy=Oy, Ow=Ow, Od=Od, Odd=Odd, ysel=ysel, yproj=yproj,
-                   info={"constraints": int(c), "dynamic": int(r), "algebraic": int(nz), "unknowns": int(N)})
-
-
-def _zcols_names(ckt, Pm, Tz, nodes, free, keep, nf):
-    full_of_hat = np.concatenate([nodes[free], keep])
+        single = list(range(len(comps)))
     out = []
-    for j in range(Tz.shape[1]):
-        k = int(np.argmax(np.abs(Tz[:, j])))
-        out.append(int(full_of_hat[k]))
+    for (kind, model), pos in groups.items():
+        cs = [comps[i] for i in pos]
+        proto = devmod.build(_One(cs[0], models, options), diode="ideal")[0]
+        if len(pos) == 1 or not _elementwise(proto, cs[:2], models, options):
+            single.extend(pos)
+            continue
+        out.append((_as_batch(proto, cs), np.asarray(pos, np.int64)))
+    for ci in sorted(single):
+        out.append((devmod.build(_One(comps[ci], models, options), diode="ideal")[0], ci))
     return out
 
 
-def _singular_msg(ckt, M, cols) -> str:
-    names = ckt.null_names(M, cols)
-    return ("singular circuit matrix: floating node or a node connected only through capacitors/current sources"
-            f" with no defined voltage; involved: {', '.join(names) or '?'}")
+def _as_batch(proto, cs):
+    """Copy of ``proto`` whose name, nets and value are arrays over the components ``cs``."""
+    import copy
+    d = copy.copy(proto)
+    d.name = np.array([c.name for c in cs], dtype=object)
+    d.nets = tuple(np.array(t, dtype=object) for t in zip(*[c.nodes for c in cs]))
+    values = [c.value for c in cs]
+    try:
+        d.value = np.array(values, float)
+    except TypeError:                        # None (no value: diodes)
+        d.value = np.array([np.nan if v is None else v for v in values], float)
+    return d
 
 
-def _raise_singular(ckt, Mzz, cols, Gyz, ycols, top: int = 8):
-    """Raise for a singular algebraic block: HigherIndexError when its null vectors drive the dynamic equations
-    (the algebraic unknowns are multipliers of capacitive nets: index 2), SingularCircuitError otherwise."""
-    Md = _dense(Mzz)
-    if Gyz is not None and Gyz.size and 0 < Md.shape[0] <= 4000:
-        _, sv, Vt = np.linalg.svd(Md)
-        null = sv <= 1e-11 * max(sv.max(initial=0.0), 1e-300)
-        if null.any():
-            Vn = Vt[null].T                                       # (nz, k) null space of the algebraic block
-            T = Gyz @ Vn                                          # its effect on the dynamic equations
-            scale = np.abs(Gyz).max(initial=0.0)
-            if scale > 0 and np.abs(T).max() > 1e-9 * scale:
-                wz = np.abs(Vn).max(axis=1)
-                nets = [ckt.names[cols[j]] for j in np.argsort(-wz)[:top] if wz[j] > 0.05 * wz.max()]
-                wy = np.abs(T).max(axis=1)
-                coupled = [ckt.names[ycols[i]] for i in np.argsort(-wy)[:top] if wy[i] > 0.05 * wy.max()]
-                raise HigherIndexError(
-                    "index-2 circuit (not a floating node): the voltages of " + ", ".join(nets)
-                    + " are fixed by no conductance or capacitance of their own (the conductances at these nets "
-                    "cancel exactly, e.g. an ideal negative resistor against its row's resistors) and act as "
-                    "algebraic multipliers of the capacitive nets " + ", ".join(coupled)
-                    + "; the exact piecewise-linear engine needs index 1: add capacitance on these nets "
-                    "(Parasitics(c_row=...)), use the opamp realization, or integrate with method='bdf'",
-                    nets=nets, coupled=coupled)
-    raise SingularCircuitError(_singular_msg(ckt, Mzz, cols))
+def _elementwise(proto, cs, models, options) -> bool:
+    """True when the device class stamps a batch elementwise: a batch of the two components ``cs`` gives the same
+    unknowns, G/C entries (in per-device order) and source rows as the two devices set up and stamped one by one."""
+    from circuitqp import devices as devmod
+    nets = list(dict.fromkeys(n for c in cs for n in c.nodes if n != "0"))
+    try:
+        d = _as_batch(proto, cs)
+        ctx = _BatchContext(nets)
+        ctx.pos = np.arange(len(cs))
+        d.setup(ctx)
+        new = ctx.renumber()
+        st = _BatchStamper()
+        st.start(np.arange(len(cs)))
+        d.stamp(st)
+        src = []
+        for r, co, _ in d.sources():
+            for rr, cc in zip(r, co):
+                rr = np.broadcast_to(np.asarray(rr, np.int64), (len(cs),))
+                src.append([(int(new[x]) if x >= 0 else -1, float(cc)) for x in rr])
+        got = []
+        for M, keys in ((st.G, st.gk), (st.C, st.ck)):
+            rows, cols, vals, k = (_cat(M[0], np.int64), _cat(M[1], np.int64), _cat(M[2], float),
+                                   _cat(keys, np.int64))
+            o = np.argsort(k, kind="stable")
+            got.append(list(zip(new[rows[o]].tolist(), new[cols[o]].tolist(), vals[o].tolist())))
+        got_src = sorted(zip(*src)) if src else []
+    except (TypeError, ValueError, IndexError):
+        return False
+    ref_ctx = SetupContext(nets)
+    ref = Stamper()
+    ref_src = []
+    for c in cs:
+        dv = devmod.build(_One(c, models, options), diode="ideal")[0]
+        dv.setup(ref_ctx)
+        dv.stamp(ref)
+        per = [(r, co) for r, co, _ in dv.sources()]
+        ref_src.append(tuple((int(x), float(y)) for rr, cc in per for x, y in zip(rr, cc)))
+    want = [list(zip(*M)) for M in (ref.G, ref.C)]
+    if ref_ctx.names != ctx.names or [list(map(tuple, w)) for w in want] != got:
+        return False
+    if got_src and sorted(tuple(x for x in m if x[0] >= 0) for m in got_src) != \
+            sorted(tuple(x for x in m if x[0] >= 0) for m in ref_src):
+        return False
+    return bool(got_src) == any(ref_src)
+
+
+class _Port:
+    """A port of :class:`PortSystem`: the piecewise-linear device's ``name`` and ``nodes`` (anode, cathode)."""
+
+    __slots__ = ("name", "nodes")
+
+    def __init__(self, name, nodes):
+        self.name, self.nodes = name, nodes
+
+    def __repr__(self):
+        return f"Port({self.name}, {self.nodes})"
+
+
+@dataclass
+class PortSystem:
+    """The kernel's DC form with every piecewise-linear device (ideal diode) as a port: ``Y x = u + B i`` over the
+    unknowns without the port branches (C open, L short), diode port currents i (A, anode -> cathode) and port
+    voltages v = V(anode) - V(cathode) = -B' x. Built from the same device stamps as :class:`Circuit` (batched per
+    device class for speed, :func:`_batch_devices`); ``Y`` is CSC (N, N), ``B`` CSC (N, ports), ``u`` (N,).
+
+    ``nodes``/``idx``: non-ground nets (V unknowns 0..len-1); ``bidx``: branch devices (V, E, L) -> unknown;
+    ``diodes``: the ports (``.name``, ``.nodes``) in netlist order; ``fixed_sources``: (node row, branch row, sign)
+    of independent voltage sources that alone fix a grounded node (node voltage = sign * u[branch row])."""
+
+    nodes: list
+    idx: dict
+    bidx: dict
+    N: int
+    Y: sp.csc_matrix
+    u: np.ndarray
+    B: sp.csc_matrix
+    diodes: list
+    fixed_sources: list
+
+    @classmethod
+    def from_netlist(cls, nl, source_scale: float = 1.0, batch: bool = True) -> "PortSystem":
+        """Assemble from ``nl`` (a Netlist, or any object with ``components`` (and optionally ``models``,
+        ``options``) whose components have ``kind, name, nodes, value, wave, model``). Independent sources take
+        their DC value (the component value) times ``source_scale``."""
+        with no_gc():
+            return cls._assemble(nl, source_scale, batch)
+
+    @classmethod
+    def _assemble(cls, nl, source_scale, batch):
+        from itertools import chain
+        nets = dict.fromkeys(chain.from_iterable([c.nodes for c in nl.components]))
+        nets.pop("0", None)
+        nodes = list(nets)
+        nn = len(nodes)
+        ctx = _BatchContext(nodes)
+        st = _BatchStamper()
+        devs = _batch_devices(nl, batch)
+        for d, pos in devs:
+            ctx.pos = pos
+            d.setup(ctx)
+        new = ctx.renumber()
+        Ntot = len(ctx.names)
+        comps = nl.components
+        u = np.zeros(Ntot)
+        port_cols, port_names, port_pos, br_rows, br_names, br_kind, br_terms = [], [], [], [], [], [], []
+        for d, pos in devs:
+            st.start(pos)
+            d.stamp(st)
+            srcs = d.sources()
+            if srcs:
+                dc = np.array([(comps[p].value or 0.0) for p in np.atleast_1d(pos)]) * source_scale
+            for r, co, _ in srcs:
+                for rr, cc in zip(r, co):
+                    rr = np.broadcast_to(np.asarray(rr, np.int64), dc.shape)
+                    ok = rr >= 0
+                    np.add.at(u, new[rr[ok]], float(cc) * dc[ok])
+            if d.branch_kind is None:
+                continue
+            j = new[np.atleast_1d(d.find_branch())]
+            names = np.atleast_1d(np.asarray(d.name, dtype=object))
+            if d.piecewise:
+                if d.branch_kind != "switch":
+                    raise NetlistError(f"{names[0]}: piecewise-linear device without a switch branch is not "
+                                       "supported by the ideal DC solver")
+                port_cols.append(j), port_names.extend(names.tolist()), port_pos.append(np.atleast_1d(pos))
+            else:
+                br_rows.append(j), br_names.extend(names.tolist())
+                br_kind.extend([d.branch_kind] * j.size)
+                a, b = (np.broadcast_to(np.asarray(t, np.int64), j.shape) for t in d.idx[:2])
+                br_terms.append(np.stack([a, b], 1))
+        if d_bad := [n for n, k in zip(ctx.names[nn:], ctx.kinds[nn:]) if k == "internal"]:
+            raise NetlistError(f"internal node {d_bad[0]} is not supported by the ideal DC solver")
+        rows, cols, vals = _cat(st.G[0], np.int64), _cat(st.G[1], np.int64), _cat(st.G[2], float)
+        keys = _cat(st.gk, np.int64)
+        order = np.argsort(keys, kind="stable")
+        rows, cols, vals = new[rows[order]], new[cols[order]], vals[order]
+        # ports: their branch rows go, their branch columns become -B
+        pc = _cat(port_cols, np.int64)
+        ppos = _cat(port_pos, np.int64)
+        porder = np.argsort(ppos, kind="stable")               # ports in netlist order
+        pc = pc[porder]
+        port_names = [port_names[k] for k in porder]
+        is_port = np.zeros(Ntot, bool)
+        is_port[pc] = True
+        keep = np.flatnonzero(~is_port)
+        N = keep.size
+        red = np.full(Ntot, -1, np.int64)
+        red[keep] = np.arange(N)
+        port_of = np.full(Ntot, -1, np.int64)
+        port_of[pc] = np.arange(pc.size)
+        in_y = ~is_port[rows] & ~is_port[cols]
+        Y = sp.csc_matrix((vals[in_y], (red[rows[in_y]], red[cols[in_y]])), shape=(N, N))
+        in_b = ~is_port[rows] & is_port[cols]
+        B = sp.csc_matrix((-vals[in_b], (red[rows[in_b]], port_of[cols[in_b]])), shape=(N, pc.size))
+        diodes = [_Port(nm, comps[p].nodes) for nm, p in zip(port_names, ppos[porder].tolist())]
+        brr = red[_cat(br_rows, np.int64)]
+        bidx = dict(sorted(zip(br_names, brr.tolist()), key=lambda kv: kv[1]))   # in unknown order
+        # independent voltage sources alone at a grounded node (the interior-point start eliminates them)
+        fixed = []
+        if brr.size:
+            terms = np.concatenate(br_terms)
+            cnt = np.bincount(terms[terms >= 0], minlength=nn)
+            for j, declared, (a, b) in zip(brr.tolist(), br_kind, terms.tolist()):
+                if declared == "source" and (a < 0) != (b < 0):
+                    node = b if a < 0 else a
+                    if cnt[node] == 1:
+                        fixed.append((node, j, 1.0 if b < 0 else -1.0))
+        return cls(nodes=nodes, idx=ctx.index, bidx=bidx, N=N, Y=Y, u=u[keep], B=B, diodes=diodes,
+                   fixed_sources=fixed)
+
+    def factor(self, Y=None):
+        """Sparse LU of ``Y`` (default: the port-open matrix); SingularCircuitError naming the nets involved."""
+        Y = self.Y if Y is None else Y
+        try:
+            lu = spla.splu(Y.tocsc(), permc_spec="COLAMD")
+        except RuntimeError:
+            raise SingularCircuitError(self._singular_message(Y)) from None
+        # splu may succeed on numerically singular matrices: check the pivots
+        d = np.abs(lu.U.diagonal())
+        if d.size and d.min() <= 1e-13 * max(d.max(), 1e-300):
+            raise SingularCircuitError(self._singular_message(Y))
+        return lu
+
+    def _singular_message(self, Y) -> str:
+        """Name the nets whose rows/columns take part in the null space."""
+        names = self.nodes + list(self.bidx)
+        try:
+            if Y.shape[0] <= 800:
+                _, s, vt = np.linalg.svd(Y.toarray())
+                v = np.abs(vt[-1])
+                worst = [names[i] for i in np.argsort(-v)[:5] if i < len(names) and v[i] > 1e-3]
+                return f"singular MNA matrix (floating node or source loop); involved: {', '.join(worst)}"
+        except Exception:  # pragma: no cover
+            pass
+        return "singular MNA matrix (floating node or source loop)"

@@ -180,12 +180,16 @@ def _deck(netlist, tran: dict | None = None) -> str:
 
 
 def _split_vectors(vectors: dict) -> tuple:
-    """ngspice vectors -> ({node: array}, {branch: array}) with node names as in the netlist (real parts)."""
+    """ngspice vectors -> ({node: array}, {branch: array}) with node names as in the netlist and branch currents
+    under circuitqp's one naming ``i(<name>)`` (ngspice's ``v1#branch`` -> ``i(v1)``; circuitqp.sim.result)."""
+    from circuitqp.sim.result import branch_key
     nodes, branches = {}, {}
     for name, arr in vectors.items():
         if name == "time" or name.startswith("@"):
             continue
-        if "#" in name:
+        if name.endswith("#branch"):
+            branches[branch_key(name)] = np.real(arr)
+        elif "#" in name:
             branches[name] = np.real(arr)
         else:
             nm = name[2:-1] if name.startswith("v(") and name.endswith(")") else name

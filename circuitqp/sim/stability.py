@@ -71,7 +71,7 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
     G = ckt.G
     if ckt.nl:
         if x_op is None:
-            from circuitqp.sim.transient import operating_point
+            from circuitqp.sim.op import operating_point
             x_op = operating_point(ckt)
         _, J = ckt.nonlinear(x_op)
         G = G + J
@@ -202,7 +202,7 @@ def _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, k: int = 6, sh
 
 def analyze_netlist(netlist, diode: str = "auto", **kw) -> Verdict:
     """Verdict of ``netlist`` at its DC operating point (diode states from the operating point)."""
-    from circuitqp.sim.transient import operating_point
+    from circuitqp.sim.op import operating_point
     ckt = Circuit(netlist, diode=diode)
     x = operating_point(ckt)
     return analyze(ckt, x_op=x, **kw)

@@ -37,7 +37,11 @@ from scipy.optimize import brentq
 
 from circuitqp.errors import InputError, SimulationError, SingularCircuitError
 from circuitqp.sim.integrator import StiffEngine
+from circuitqp.sim.engines import ENGINES, EngineSpec, engine, register  # noqa: F401 (ENGINES re-export)
+from circuitqp.sim.events import _event_rows, _event_tols, _factor, _scales  # noqa: F401 (re-export)
 from circuitqp.sim.mna import Circuit, HigherIndexError
+from circuitqp.sim.op import (BLOCK_PIVOT_MIN, _newton, _op_block, _op_greedy, _op_lcp,  # noqa: F401
+                              _op_mixed, _op_newton, _op_newton_states, _violations, operating_point)
 from circuitqp.sim.result import TransientResult
 
 V_LIMIT = 1e4   # |V| beyond which a run is declared divergent (V)
@@ -123,266 +127,8 @@ def output_grid(step, stop, start=0.0) -> np.ndarray:
 
 
 # ============================================================================================================
-# operating point
-def _scales(ckt: Circuit, x: np.ndarray):
-    v = np.abs(x[ckt.is_node]).max(initial=0.0)
-    i = np.abs(x[~ckt.is_node]).max(initial=0.0)
-    return max(v, 1e-3), max(i, 1e-9)
-
-
-def _event_rows(ckt: Circuit) -> sp.csr_matrix:
-    """Switching functions of the piecewise-linear devices in their present states, (n_pl, N) CSR; cached per
-    state tuple on the circuit (a device's switching function depends on its state only)."""
-    cache = ckt.__dict__.setdefault("_event_rows_cache", {})
-    key = ckt.states()
-    hit = cache.get(key)
-    if hit is not None:
-        return hit
-    dev = ckt.__dict__.setdefault("_event_dev_cache", {})
-    idxs, coefs = [], []
-    for k, d in enumerate(ckt.pl):
-        ic = dev.get((k, key[k]))
-        if ic is None:
-            ic = dev[(k, key[k])] = d.event()
-        idxs.append(ic[0])
-        coefs.append(ic[1])
-    lens = np.fromiter(map(len, idxs), dtype=np.int64, count=len(idxs))
-    rows = np.repeat(np.arange(len(idxs)), lens)
-    cols = np.fromiter((i for idx in idxs for i in idx), dtype=np.int64, count=int(lens.sum()))
-    vals = np.fromiter((c for coef in coefs for c in coef), dtype=float, count=int(lens.sum()))
-    out = sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
-    if len(cache) > 4096:
-        cache.clear()
-    cache[key] = out
-    return out
-
-
-def _event_tols(ckt: Circuit, vs: float, is_: float) -> np.ndarray:
-    tol = np.empty(len(ckt.pl))
-    for k, d in enumerate(ckt.pl):
-        idx, _ = d.event()
-        cur = any(not ckt.is_node[i] for i in idx)
-        tol[k] = 1e-9 * is_ + 1e-15 if cur else 1e-9 * vs + 1e-12
-    return tol
-
-
-def _factor(ckt: Circuit, M: sp.spmatrix, what: str = "DC"):
-    try:
-        lu = spla.splu(sp.csc_matrix(M))
-    except RuntimeError:
-        raise SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
-                                   + ", ".join(ckt.null_names(M))) from None
-    d = np.abs(lu.U.diagonal())
-    if d.size and d.min() <= 1e-14 * max(d.max(), 1e-300):
-        raise SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
-                                   + ", ".join(ckt.null_names(M)))
-    return lu
-
-
-def operating_point(ckt: Circuit, t: float = 0.0, x_guess=None, hint=None) -> np.ndarray:
-    """DC solution x (N,) at time t (sources at their t values; C open, L short). Sets the PL device states.
-
-    ``hint``: diode states to try first (then single flips from there) before Lemke's method — circuits with
-    positive feedback (NICs) can have several operating points, and the hint selects the intended one."""
-    u = ckt.u(t)
-    if ckt.nl:
-        return _op_newton(ckt, u, x_guess)
-    if not ckt.pl:
-        return _factor(ckt, ckt.G).solve(u)
-    if hint is not None:
-        x = _op_greedy(ckt, u, hint)
-        if x is not None:
-            return x
-    if len(ckt.pl) > BLOCK_PIVOT_MIN:
-        x = _op_block(ckt, u, hint)
-        if x is not None:
-            return x
-    return _op_lcp(ckt, u)
-
-
-BLOCK_PIVOT_MIN = 400   # PL devices above which the DC first tries block pivoting (Lemke is dense, O(p^2) memory)
-
-
-def _violations(ckt, u):
-    """DC solution x of the current PL states, their switching functions g, tolerances and the indices of the
-    violating devices (g < -tol); all None when the state set is singular."""
-    try:
-        x = _factor(ckt, ckt.G).solve(u)
-    except SingularCircuitError:
-        return None, None, None, None
-    g = _event_rows(ckt) @ x
-    tol = _event_tols(ckt, *_scales(ckt, x))
-    return x, g, tol, np.flatnonzero(g < -tol)
-
-
-def _op_block(ckt, u, states=None, max_iter: int = 60):
-    """Consistent PL states by block principal pivoting: solve, switch every violating device at once, repeat;
-    one sparse LU per iteration. None when it stalls (the violation count does not drop for 5 iterations, or
-    a state set repeats) or hits a singular state set; the caller then uses Lemke."""
-    ckt.set_states(states if states is not None else [0] * len(ckt.pl))
-    seen = set()
-    best, stall = None, 0
-    for _ in range(max_iter):
-        x, g, tol, bad = _violations(ckt, u)
-        if x is None:
-            return None
-        if not bad.size:
-            return x
-        if best is None or bad.size < best:
-            best, stall = bad.size, 0
-        else:
-            stall += 1
-            if stall >= 5:
-                return None
-        key = ckt.states()
-        if key in seen:
-            return None
-        seen.add(key)
-        for k in bad:
-            ckt.pl[k].switch()
-        ckt.sync()
-    return None
-
-
-def _op_greedy(ckt, u, states, max_flips=None):
-    """Consistent diode states by single flips from ``states`` (None when it cycles or gives up)."""
-    ckt.set_states(states)
-    seen = {ckt.states()}
-    for _ in range(max_flips or 2 * len(ckt.pl) + 10):
-        x, g, tol, bad = _violations(ckt, u)
-        if x is None:
-            return None
-        if not bad.size:
-            return x
-        k = int(bad[np.argmax(-g[bad] / tol[bad])])
-        ckt.pl[k].switch()
-        ckt.sync()
-        key = ckt.states()
-        if key in seen:
-            return None
-        seen.add(key)
-    return None
-
-
-def _op_lcp(ckt: Circuit, u: np.ndarray) -> np.ndarray:
-    from circuitqp.sim.dc import lemke
-    ckt.set_states([0] * len(ckt.pl))
-    lu = _factor(ckt, ckt.G)
-    x0 = lu.solve(u)
-    p = len(ckt.pl)
-    E = np.zeros((ckt.N, p))
-    for k, d in enumerate(ckt.pl):
-        E[d.find_branch(), k] = 1.0
-    Xe = lu.solve(E)
-    Ev = _event_rows(ckt)          # OFF state: reverse voltage
-    q = Ev @ x0
-    M = Ev @ Xe
-    i_d, _ = lemke(M, q)
-    vs, is_ = _scales(ckt, x0)
-    on = i_d > 1e-13 * max(1.0, is_)
-    ckt.set_states(on.astype(int))
-    x = _factor(ckt, ckt.G).solve(u)
-    g = _event_rows(ckt) @ x
-    tol = _event_tols(ckt, *_scales(ckt, x))
-    if np.any(g < -1e3 * tol):
-        # degenerate vertex: keep Lemke's currents (exact for the complementarity solution)
-        ckt.set_states([0] * p)
-        x = x0 + Xe @ i_d
-        for k, d in enumerate(ckt.pl):
-            x[d.find_branch()] = i_d[k]
-        ckt.set_states(on.astype(int))
-    return x
-
-
-def _newton(ckt, u, x, gshunt=0.0, scale=1.0, maxit=200):
-    """Newton on G x + f(x) + gshunt*x_nodes = scale*u. Returns (x, converged, iterations)."""
-    Gs = ckt.G
-    if gshunt:
-        Gs = Gs + sp.diags(np.where(ckt.is_node, gshunt, 0.0))
-    for it in range(maxit):
-        f, J = ckt.nonlinear(x)
-        F = Gs @ x + f - scale * u
-        try:
-            lu = spla.splu(sp.csc_matrix(Gs + J))
-        except RuntimeError:
-            return x, False, it
-        dx = -lu.solve(F)
-        xn = x + dx
-        for d in ckt.nl:
-            d.limit(xn, x)
-        step = xn - x
-        x = xn
-        vs, is_ = _scales(ckt, x)
-        if np.all(np.abs(step[ckt.is_node]) <= 1e-9 * vs + 1e-12) and \
-                np.all(np.abs(step[~ckt.is_node]) <= 1e-9 * is_ + 1e-15):
-            return x, True, it + 1
-    return x, False, maxit
-
-
-def _op_newton(ckt: Circuit, u: np.ndarray, x_guess=None) -> np.ndarray:
-    x = np.zeros(ckt.N) if x_guess is None else np.array(x_guess, float)
-    if ckt.pl:
-        return _op_mixed(ckt, u, x)
-    xs, ok, _ = _newton(ckt, u, x)
-    if ok:
-        return xs
-    # gmin stepping
-    xg = np.zeros(ckt.N)
-    ok = True
-    for gs in 10.0 ** np.arange(-2, -13, -1):
-        xg, ok, _ = _newton(ckt, u, xg, gshunt=gs)
-        if not ok:
-            break
-    if ok:
-        xs, ok, _ = _newton(ckt, u, xg)
-        if ok:
-            return xs
-    # source stepping
-    xs = np.zeros(ckt.N)
-    for sc in np.linspace(0.05, 1.0, 20):
-        xs, ok, _ = _newton(ckt, u, xs, scale=sc)
-        if not ok:
-            break
-    if ok:
-        return xs
-    f, _ = ckt.nonlinear(xs)
-    res = np.abs(ckt.G @ xs + f - u)
-    worst = [ckt.names[i] for i in np.argsort(-res)[:5]]
-    raise SimulationError("DC operating point: Newton, gmin stepping and source stepping failed; largest "
-                          f"residuals at {', '.join(worst)}")
-
-
-def _op_mixed(ckt, u, x):
-    seen = set()
-    for _ in range(4 * len(ckt.pl) + 10):
-        xs, ok, _ = _newton(ckt, u, x)
-        if not ok:
-            xs = _op_newton_states(ckt, u)
-        g = _event_rows(ckt) @ xs
-        tol = _event_tols(ckt, *_scales(ckt, xs))
-        bad = g < -tol
-        if not bad.any():
-            return xs
-        k = int(np.argmax(-g / tol))
-        ckt.pl[k].switch()
-        ckt.sync()
-        key = ckt.states()
-        if key in seen:
-            break
-        seen.add(key)
-        x = xs
-    raise SimulationError("DC operating point: no consistent ideal-diode state with the smooth devices")
-
-
-def _op_newton_states(ckt, u):
-    saved = list(ckt.nl)
-    try:
-        pl = ckt.pl
-        ckt.pl = []
-        return _op_newton(ckt, u)
-    finally:
-        ckt.pl = pl
-        ckt.nl = saved
+# operating point (circuitqp.sim.op) and the PL switching functions (circuitqp.sim.events), re-exported
+# here for callers that import them from this module
 
 
 # ============================================================================================================
@@ -1201,15 +947,42 @@ class BDFEngine:
 
 
 # ============================================================================================================
+# the engines by name (circuitqp.sim.engines): integrate(t_out, x0, rows_out, v_limit, q0) -> (Y, x_end, info)
+class _Protocol:
+    """An engine whose entry point is ``run(t_out, x0, rows_out, v_limit)`` or ``integrate(...)`` without
+    ``q0`` under the engines protocol. ``q0`` (UIC charges) is not used: such an engine starts from the node
+    voltages of x0 (``charges=False`` in its EngineSpec, so ``method="auto"`` gives IC= charges to the stiff
+    integrator)."""
+
+    def __init__(self, eng, entry: str):
+        self.eng, self._entry = eng, getattr(eng, entry)
+
+    @property
+    def counters(self) -> dict:
+        return self.eng.counters
+
+    def integrate(self, t_out, x0, rows_out, v_limit: float = V_LIMIT, q0=None):
+        return self._entry(t_out, x0, rows_out, v_limit)
+
+
+register(EngineSpec("exact", lambda ckt: _Protocol(ExactEngine(ckt), "run"), smooth=False, charges=False,
+                    fallback="bdf", title="exact engine"))
+register(EngineSpec("bdf", StiffEngine, smooth=True, charges=True, title="BDF2"))
+register(EngineSpec("bdf-legacy", lambda ckt: _Protocol(BDFEngine(ckt), "integrate"), smooth=True, charges=False,
+                    label="bdf", title="legacy BDF2"))
+
+
+# ============================================================================================================
 # initial conditions (IC= on C and L, .ic, uic)
 def initial_conditions(netlist, uic: bool) -> tuple:
     """({device name: IC} for C (V) and L (A) cards with ``meta["ic"]`` — used only with ``uic``, as in SPICE —,
     {net: V} from ``.ic``)."""
+    from circuitqp.netlist.ir import kind_spec
     dev = {}
     if uic:
         for c in netlist.components:
             ic = (c.meta or {}).get("ic")
-            if ic is not None and c.kind in ("C", "L"):
+            if ic is not None and kind_spec(c.kind).ic:      # the kind table: C and L take IC=
                 dev[c.name.upper()] = float(ic)
     nodes = {str(k).lower(): float(v) for k, v in (netlist.meta.get("ic") or {}).items() if str(k) != "0"}
     return dev, nodes
@@ -1282,21 +1055,35 @@ def choose_method(ckt: Circuit) -> str:
 def transient(netlist, step: float | None = None, stop: float | None = None, start: float = 0.0,
               method: str = "auto", diode: str = "auto", uic: bool = False, v_limit: float = V_LIMIT,
               branches: bool = False, stability: bool = True, circuit: Circuit | None = None,
-              readout_eps=None, readout_range=None) -> TransientResult:
+              readout_eps=None, readout_range=None, nodes=None) -> TransientResult:
     """Native transient of ``netlist`` from its DC operating point (or zero state with ``uic``).
 
     step/stop/start (s) default to the netlist's ``.tran``; method "exact" (piecewise-linear), "bdf", or "auto"
     (exact unless a smooth nonlinear device is present); diode: see circuitqp.devices.build. Output: every
     non-ground net on the grid start, start+step, ..., stop. ``stability`` adds the eigenvalue verdict at the
     final state (modes of an unstable linearization). Settling time is computed on the readout variables when
-    the netlist has a readout, else on every net (see circuitqp.sim.metrics)."""
+    the netlist has a readout, else on every net (see circuitqp.sim.metrics). ``nodes``: the nets to record
+    (default every net; large arrays: the readout nets, ``netlist.readout.nodes``, keep the waveform storage
+    O(len(nodes) x points) instead of O(nets x points)); the settling time then uses the readout when all its
+    nets are recorded, else the recorded nets."""
     with blas_threads(1):
         return _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches, stability, circuit,
-                          readout_eps, readout_range)
+                          readout_eps, readout_range, nodes)
+
+
+def _net_rows(ckt, nodes) -> np.ndarray:
+    """MNA rows of the nets ``nodes`` (names), in order, without duplicates; InputError naming an unknown net."""
+    out = []
+    for n in dict.fromkeys(nodes):
+        i = ckt.index.get(n)
+        if i is None or i >= ckt.n_nets:
+            raise InputError(f"transient nodes: no net named {n!r} in the netlist")
+        out.append(i)
+    return np.array(out, int)
 
 
 def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches, stability, circuit,
-               readout_eps, readout_range):
+               readout_eps, readout_range, nodes=None):
     t_wall = _time.perf_counter()
     if step is None or stop is None:
         tr = [a for a in getattr(netlist, "analyses", []) if a.get("type") == "tran"]
@@ -1307,14 +1094,14 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         start = tr[-1].get("start", 0.0) if not start else start
         uic = uic or bool(tr[-1].get("uic"))
     step, stop, start = check_tran(step, stop, start)
-    if method not in ("auto", "exact", "bdf", "bdf-legacy"):
-        raise InputError(f"method {method!r}: use 'auto', 'exact' or 'bdf'")
+    if method != "auto":
+        engine(method)                      # InputError naming the registered engines (circuitqp.sim.engines)
     ckt = circuit or Circuit(netlist, diode=diode, tstep=step, tstop=stop)
     auto = method == "auto"
     if auto:
         method = choose_method(ckt)
-    if method == "exact" and ckt.nl:
-        raise InputError("method 'exact' needs ideal (piecewise-linear) devices only; this netlist has smooth "
+    if ckt.nl and not engine(method).smooth:
+        raise InputError(f"method {method!r} needs ideal (piecewise-linear) devices only; this netlist has smooth "
                          f"nonlinear devices ({', '.join(d.name for d in ckt.nl[:4])}); use method='bdf'")
     t_full = output_grid(step, stop, 0.0)
     if start > 0:
@@ -1322,49 +1109,48 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         t_out_grid = output_grid(step, stop, start)
         t_full = np.concatenate([t_full[t_full < start * (1 - 1e-12)], t_out_grid])
     q0 = None
+    t_op = _time.perf_counter()
     has_ic = bool(initial_conditions(netlist, uic)[0] or initial_conditions(netlist, uic)[1])
     if uic:
         x0, q0 = uic_state(ckt, netlist)
         if ckt.pl:
             ckt.set_states([0] * len(ckt.pl))
-        if has_ic and method == "exact" and auto:
-            method = "bdf"          # the exact engine starts from node voltages; IC= charges go to the integrator
+        if has_ic and auto and not engine(method).charges:
+            method = engine(method).fallback   # the exact engine starts from node voltages; IC= charges: integrator
     elif netlist.meta.get("ic"):
         x0 = operating_point_ic(ckt, netlist, 0.0)
     else:
         x0 = operating_point(ckt, 0.0)
-    rows = np.arange(ckt.n_nets)
+    t_op = _time.perf_counter() - t_op
+    t_int = _time.perf_counter()
+    rows = np.arange(ckt.n_nets) if nodes is None else _net_rows(ckt, nodes)
     vrows = [d.find_branch() for d in ckt.devices if d.branch_kind == "source"] if branches else []
     rows_out = np.concatenate([rows, np.array(vrows, int)]).astype(int)
     fallback = ""
-    if method == "exact":
-        eng = ExactEngine(ckt)
-        s0 = ckt.states()
+    spec = engine(method)
+    s0 = ckt.states()
+    while True:
+        eng = spec.make(ckt)
         try:
-            Y, xend, info = eng.run(t_full, x0, rows_out, v_limit)
+            Y, xend, info = eng.integrate(t_full, x0, rows_out, v_limit, q0=q0)
+            break
         except HigherIndexError as exc:
-            if not auto:
+            if not auto or spec.fallback is None:
                 raise
             # index 2 (e.g. the ideal array with capacitance on the variable nets only): BDF integrates the
             # full MNA, whose matrix C/h + G stays regular
-            fallback = f"index 2 (multipliers {', '.join(exc.nets[:4])}): integrated with BDF2"
-            method = "bdf"
-            ckt.set_states(s0)                  # the initial diode states
+            fallback = (f"index 2 (multipliers {', '.join(exc.nets[:4])}): integrated with "
+                        f"{engine(spec.fallback).title}")
         except SimulationError as exc:
-            if not auto or isinstance(exc, SingularCircuitError):
+            if not auto or spec.fallback is None or isinstance(exc, SingularCircuitError):
                 raise
             # the exact engine could not resolve a switching sequence (cycling / Zeno): the stiff integrator's
             # switching rule always terminates
-            fallback = f"exact engine: {str(exc)[:160]}; integrated with BDF2"
-            method = "bdf"
-            ckt.set_states(s0)
-    if method == "bdf":
-        eng = StiffEngine(ckt)
-        Y, xend, info = eng.integrate(t_full, x0, rows_out, v_limit, q0=q0)
-    elif method == "bdf-legacy":
-        eng = BDFEngine(ckt)
-        Y, xend, info = eng.integrate(t_full, x0, rows_out, v_limit)
-        method = "bdf"
+            fallback = f"{spec.title}: {str(exc)[:160]}; integrated with {engine(spec.fallback).title}"
+        spec = engine(spec.fallback)
+        ckt.set_states(s0)                      # the initial diode states
+    method = spec.result_label
+    t_int = _time.perf_counter() - t_int
     keep = t_full >= start * (1 - 1e-12) if start > 0 else np.ones(t_full.size, bool)
     t_res = t_full[keep]
     Y = Y[:, keep]
@@ -1382,17 +1168,21 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     if stability and (not ckt.nl or np.all(np.isfinite(xend))):
         from circuitqp.sim.stability import analyze
         # piecewise-linear: the final diode-state set; smooth devices: linearized at the final state
+        t_v = _time.perf_counter()
         verdict = analyze(ckt, states=ckt.states(), x_op=xend if ckt.nl else None)
+        res.counters["verdict_s"] = _time.perf_counter() - t_v
         res.modes = verdict.unstable_modes()
         if not verdict.stable:
             stable = False
             if not res.message:
                 res.message = verdict.summary()
     res.stable = stable
+    res.counters["op_s"], res.counters["integrate_s"] = t_op, t_int
     if stable and not info["diverged"]:
         from circuitqp.sim.metrics import settling_time
-        if getattr(netlist, "readout", None) is not None:
-            yv = res.readout(netlist.readout)
+        ro = getattr(netlist, "readout", None)
+        if ro is not None and all(n in res.nodes for n in ro.nodes):
+            yv = res.readout(ro)
             res.settling_time = settling_time(t_res, yv, eps=readout_eps, full_range=readout_range)
         else:
             res.settling_time = settling_time(t_res, Y[:rows.size], eps=readout_eps, full_range=readout_range)
@@ -1580,9 +1370,11 @@ def _monte_carlo(netlist, variants, step, stop, diode, chunk, readout, eps, full
         counters["full"] += 1
         ckt.set_states(states)
         try:
-            if ckt.N > EXACT_MAX_UNKNOWNS:
+            spec = engine(choose_method(ckt))      # the one method="auto" rule (PL circuit: size decides)
+            stiff = engine(spec.fallback or spec.name)
+            if spec is stiff:
                 raise SimulationError("large circuit: stiff integrator")
-            Y, xe, info = ExactEngine(ckt).run(t_out, x0, rows)
+            Y, xe, info = spec.make(ckt).integrate(t_out, x0, rows)
         except SimulationError as exc:
             if isinstance(exc, SingularCircuitError) and not isinstance(exc, HigherIndexError):
                 counters["failed"] = counters.get("failed", 0) + 1
@@ -1591,7 +1383,7 @@ def _monte_carlo(netlist, variants, step, stop, diode, chunk, readout, eps, full
             # cycling / Zeno / index 2 in the exact engine: the stiff integrator (terminating switching rule)
             ckt.set_states(states)
             try:
-                Y, xe, info = StiffEngine(ckt).integrate(t_out, x0, rows)
+                Y, xe, info = stiff.make(ckt).integrate(t_out, x0, rows)
             except SimulationError as exc2:
                 counters["failed"] = counters.get("failed", 0) + 1
                 errors[b] = str(exc2)

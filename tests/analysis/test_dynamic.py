@@ -53,12 +53,12 @@ def test_gbw_and_rail_spread_bounds(mav_problem):
     nom = realize_sample(mav_problem.netlist, cfg, [], np.random.default_rng(0))
     ps = V.opamps(nom)
     assert len(ps) >= 16
-    gbw = PARTS["OPA2365"].gbw
+    gbw = PARTS[cfg.part].gbw                      # the default part (realize.REFERENCE)
     gm = MacroBuilder.GM
     out = V.apply_realized(V.copy_for_variation(nom), [V.OpAmpGBW(10.0), V.RailSpread(5.0)], np.random.default_rng(1))
     g = np.array([gm / (2 * math.pi * out[f"C{p.upper()}_Y"].value) for p in ps])
     assert np.all(np.abs(g / gbw - 1) <= 0.1 * (1 + 1e-12)) and g.std() > 0
-    sw = PARTS["OPA2365"].swing
+    sw = PARTS[cfg.part].swing
     for c in nom.by_role("opamp_rail"):
         if c.name.endswith(("_OH", "_OL")):
             rail, new = c.value + (sw if c.name.endswith("_OH") else -sw), out[c.name].value
@@ -139,3 +139,34 @@ def test_realized_source_needs_dynamic_and_bad_config(mav_problem, tmp_path):
             run_sweep(mav_problem, [{"name": "opamp_offset"}], 4, str(out), scheduler="inline", progress=False,
                       dynamic=bad)
     assert not out.exists()
+
+
+def test_defaults_are_the_reference_design_and_round_trip(mav_problem):
+    """DynamicConfig() realizes ``realize.REFERENCE``: its part, a C_Z across every NIC's set resistor (auto
+    compensation) and its "auto" margins; an AutoComp survives the JSON round trip; a capacitance across R2 (the
+    previous design) gives no per-NIC C_Z."""
+    from circuitqp.realize import PREVIOUS_REFERENCE, REFERENCE, AutoComp
+    cfg = DynamicConfig().check()
+    assert (cfg.part, cfg.nic_comp, cfg.nic_margin) == (REFERENCE["part"], REFERENCE["nic_comp"],
+                                                        REFERENCE["nic_margin"])
+    r = realize_sample(mav_problem.netlist, cfg, [], np.random.default_rng(0))
+    meta = r.meta["realization"]
+    nics = {c.meta["row"] for c in mav_problem.netlist.components if c.kind == "G" and c.value < 0}
+    assert meta["part"] == REFERENCE["part"] and set(meta["nic_comp_z"]) == nics
+    assert all(v > 0 for v in meta["nic_comp_z"].values())
+    ac = DynamicConfig(nic_comp=AutoComp(excess=0.5)).check()
+    back = DynamicConfig.from_json(ac.to_json())
+    assert back.nic_comp == AutoComp(excess=0.5)
+    old = DynamicConfig(part=PREVIOUS_REFERENCE["part"], nic_comp=PREVIOUS_REFERENCE["nic_comp"], nic_margin=0.0)
+    r_old = realize_sample(mav_problem.netlist, old.check(), [], np.random.default_rng(0))
+    assert not r_old.meta["realization"].get("nic_comp_z") and r_old.meta["realization"]["part"] == "OPA2365"
+
+
+@pytest.mark.parametrize("bad, words", [
+    ({"nic_comp": "fast"}, "nic_comp 'fast'"), ({"nic_comp": -1e-9}, "nic_comp = -1e-09"),
+    ({"nic_comp": "auto", "nic_port": "scs"}, "'ocs'"), ({"nic_comp": {"speed": 1}}, "AutoComp"),
+    ({"nic_comp_excess": -2.0}, "nic_comp_excess"), ({"nic_margin": "some"}, "nic_margin 'some'"),
+    ({"nic_margin": 1.5}, "nic_margin = 1.5"), ({"nic_min_headroom": 1.0}, "nic_min_headroom")])
+def test_bad_nic_design_names_the_field(bad, words):
+    with pytest.raises(DynamicConfigError, match=words):
+        DynamicConfig.from_json(bad)

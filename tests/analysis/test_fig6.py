@@ -169,3 +169,64 @@ def test_tool_bad_preset_exit_code():
                         "--out", "", "--json"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     assert "bogus" in p.stderr
+
+
+# ------------------------------------------------------------------------------------------------ refinement rounds
+def test_rounds_budget_and_rate():
+    """Each extra round costs one DAC write of the six row sources, one settling window and three ADC reads; the
+    loop runs at the largest standard rate whose period holds the budget."""
+    from circuitqp.control.timing import STANDARD_RATES_HZ, TimingModel
+    rt = fig6.round_time_s()
+    tm = TimingModel()
+    assert rt["round_settle"] == pytest.approx(tm.default_settle_s())
+    assert rt["round_dac"] == pytest.approx(6 * (24 / 21e6 + 50e-9))
+    assert rt["round_adc"] == pytest.approx(3 * 0.5e-6)
+    assert rt["total"] == pytest.approx(sum(v for k, v in rt.items() if k != "total"))
+    for k in (0, 1, 2, 3):
+        b, rate = fig6.rate_for_rounds(k)
+        assert b == pytest.approx(0.6e-3 + k * rt["total"])
+        assert 1.0 / rate >= b
+        faster = [r for r in STANDARD_RATES_HZ if r > rate]
+        assert all(1.0 / r < b for r in faster)
+    assert fig6.rate_for_rounds(0)[1] == 1000.0 and fig6.rate_for_rounds(1)[1] < 1000.0
+
+
+def test_rounds_lower_the_crosstalk_error(circ):
+    """Same flight, same rate and budget: K = 1 and 2 extra rounds give a smaller RMS mu_qp error than K = 0, and
+    K = 0 through the rounds path is the plain flight."""
+    b, rate = fig6.rate_for_rounds(2)
+    rms = []
+    for k in (0, 1, 2):
+        cfg = fig6.Fig6Config(duration=0.3, seed=1, rate_hz=rate, budget_s=b, rounds=k)
+        m = fig6.fly("prototype", cfg, circ=circ, check=False).metrics
+        rms.append(m["rms_error_mps2"])
+        assert m["rounds"] == k and m.get("rounds_accepted", 0) <= k * m["steps"]
+    assert rms[1] < rms[0] and rms[2] < rms[1], rms
+    plain = fig6.fly("prototype", fig6.Fig6Config(duration=0.05, seed=1), circ=circ, check=False)
+    zero = fig6.fly("prototype", fig6.Fig6Config(duration=0.05, seed=1, rounds=0), circ=circ, check=False)
+    assert np.array_equal(plain.mu_qp_analog, zero.mu_qp_analog)
+
+
+def test_rounds_table_rows(circ):
+    rows = fig6.rounds_table(fig6.Fig6Config(duration=0.05), ("none",), (0, 1), circ=circ, check=False)
+    assert [r["rounds"] for r in rows] == [0, 1]
+    for r in rows:
+        b, rate = fig6.rate_for_rounds(r["rounds"])
+        assert r["rate_hz"] == rate and r["budget_ms"] == pytest.approx(b * 1e3)
+        assert r["steps"] == int(round(0.05 * rate))
+        assert r["rms_error_pct_range"] == pytest.approx(100 * r["rms_error_mps2"] / circ.output_range)
+
+
+@pytest.mark.parametrize("k", [-1, 1.5, True])
+def test_bad_rounds_raise(k):
+    with pytest.raises(InputError, match="rounds"):
+        fig6.Fig6Config(rounds=k).validate()
+    with pytest.raises(InputError, match="rounds"):
+        fig6.rate_for_rounds(k)
+
+
+def test_tool_bad_rounds_exit_code():
+    p = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "reproduce_fig6.py"), "--rounds", "0,-1",
+                        "--out", "", "--json"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "--rounds" in p.stderr

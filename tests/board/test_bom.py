@@ -77,7 +77,7 @@ def test_format_si():
 # ------------------------------------------------------------------------------------------------ bad input
 def test_unknown_series_is_named():
     with pytest.raises(eseries.UnknownSeriesError, match=r"'E25'.*E24") as ei:
-        bom.realize(array_netlist(), "E25")
+        bom.choose_parts(array_netlist(), "E25")
     assert isinstance(ei.value, InputError)
 
 
@@ -93,12 +93,12 @@ def test_value_no_series_can_approximate():
     nl = array_netlist()
     nl.add(Component("R", "RHUGE", ("z1", GROUND), 50e6, role="ground"))
     with pytest.raises(eseries.SnapError, match="resistor RHUGE"):
-        bom.realize(nl, "E96")
+        bom.choose_parts(nl, "E96")
     # a digipot row resistor above the largest MCP4251 (100k + wiper)
     nl = array_netlist()
     nl["RS2_z1"].value = 200e3
     with pytest.raises(eseries.SnapError, match="RS2_z1.*largest digipot"):
-        bom.realize(nl)
+        bom.choose_parts(nl)
     assert issubclass(eseries.SnapError, RangeError) and issubclass(eseries.SnapError, InputError)
 
 
@@ -126,13 +126,13 @@ def test_source_outside_dac_range():
     nl = array_netlist()
     nl["VLIN"].value = 3.0
     with pytest.raises(eseries.SnapError, match="source VLIN: 3 V is outside the DAC range"):
-        bom.realize(nl)
+        bom.choose_parts(nl)
 
 
 # ------------------------------------------------------------------------------------------------ realizations
 def test_realized_values():
     nl = array_netlist()
-    real = bom.realize(nl, "E96")
+    real = bom.choose_parts(nl, "E96")
     e96 = set(eseries.decade_values("E96"))
     for c in nl.by_kind("R"):
         r = real[c.name]
@@ -163,8 +163,8 @@ def test_realized_values():
 
 def test_nic_single_resistor_option_is_coarser():
     nl = synth_netlist()
-    pair = bom.realize(nl, "E96", nic="pair")
-    single = bom.realize(nl, "E96", nic="single")
+    pair = bom.choose_parts(nl, "E96", nic="pair")
+    single = bom.choose_parts(nl, "E96", nic="single")
     for c in nl.by_role("negres"):
         assert len(single[c.name].extra["parts"]) == 1
         assert single[c.name].extra["rset"] >= single[c.name].extra["target"] * 0.1 * (1 - 1e-12)
@@ -172,9 +172,9 @@ def test_nic_single_resistor_option_is_coarser():
                     for r in real.values() if r.part == "nic") for k, real in (("pair", pair), ("single", single))}
     assert worst["pair"] < worst["single"]
     with pytest.raises(InputError, match="nic='triple'"):
-        bom.realize(nl, nic="triple")
+        bom.choose_parts(nl, nic="triple")
     with pytest.raises(InputError, match="nic_ratio=0.123"):
-        bom.realize(nl, nic_ratio=0.123)
+        bom.choose_parts(nl, nic_ratio=0.123)
 
 
 # ------------------------------------------------------------------------------------------------ BOM CSV

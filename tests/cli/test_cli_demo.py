@@ -32,3 +32,21 @@ def test_fig6_reproduction_is_a_library_call():
     assert json.loads(json.dumps(s))["steps"] == s["steps"]       # JSON-ready as the demo stores it
     png = fig6.figure_png(results)
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
+
+
+def test_demo_table_i_line_is_the_board_simulation():
+    """The demo's Table I line is computed from the board flight's own per-step settling (no calibrated term)."""
+    from circuitqp.control.fleet import fly_board
+    from circuitqp.control.timing import table_i_from_board
+    from circuitqp.demo import table_i_line
+    f = fly_board(0, duration=0.05)
+    row, line = table_i_line(f["settling_s"])
+    ref = table_i_from_board(f["settling_s"], quantile=0.95)
+    assert row == ref
+    assert f"hybrid {ref['time_ms']:.3f} ms" in line and f"{ref['loop_hz']:g} Hz" in line
+    assert f"paper: {ref['paper_ms']:g} ms" in line
+    # settling counted once: the step time is the interface time plus the settling quantile, nothing else
+    b = ref["breakdown_ms"]
+    assert ref["time_ms"] == pytest.approx(sum(v for k, v in b.items() if k != "total"))
+    st = np.where(np.isnan(f["settling_s"]), np.inf, f["settling_s"])
+    assert b["settle"] == pytest.approx(1e3 * float(np.quantile(st, 0.95, method="higher")))

@@ -52,6 +52,15 @@ def test_mav_writes_outputs(tmp_path, capsys):
     (["--rate", "100", "--backend", "analog-model", "--sigma-pct", "inf"], "--sigma-pct"),
     (["--rate", "100", "--backend", "digital", "--error-model", "nope.json"], "--error-model"),
     (["--rate", "100", "--backend", "analog-model", "--error-model", "nope.json"], "--error-model"),
+    (["--rate", "100", "--backend", "analog-model", "--rounds", "-1"], "--rounds"),
+    (["--rate", "100", "--backend", "analog-model", "--rounds", "1.5"], "--rounds"),
+    (["--rate", "100", "--backend", "analog-model", "--rounds", "two"], "--rounds"),
+    (["--rate", "100", "--backend", "digital", "--rounds", "1"], "--rounds"),
+    (["--rate", "100", "--backend", "analog-ideal", "--rounds", "1"], "--rounds"),
+    (["--rate", "100", "--backend", "analog-circuit", "--rounds", "1", "--boards", "2"], "--rounds"),
+    (["--rate", "100", "--backend", "analog-model", "--rounds", "1", "--budget-ms", "1"], "--rounds"),
+    # one round costs a DAC write + a settling window + an ADC read: 1.17 ms > the 1 ms period of 1 kHz
+    (["--rate", "1000", "--backend", "analog-model", "--rounds", "1"], "round_settle"),
 ])
 def test_bad_input_exit_2_nothing_written(tmp_path, argv, needle, capsys):
     rc = main(["mav"] + argv + ["--out", str(tmp_path / "x")])
@@ -70,3 +79,23 @@ def test_out_is_a_file_exit_2_unchanged(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--out" in err and "is a file" in err
     assert tree(tmp_path) == before
+
+
+def test_mav_rounds_charged_and_reported(tmp_path, capsys):
+    """``--rounds K``: the flight runs at a rate whose period holds the budget with K rounds, the summary states
+    the budget (K x DAC + settling + ADC) and how many rounds were run and accepted."""
+    from circuitqp.control.timing import TimingModel
+    out = tmp_path / "run"
+    rc = main(["mav", "--rate", "500", "--backend", "analog-model", "--rounds", "2", "--out", str(out),
+               "--duration", "0.2", "--log-every", "10"])
+    assert rc == 0
+    short = json.loads(capsys.readouterr().out)
+    s = json.loads((out / "summary.json").read_text())
+    tm = TimingModel(n_obstacles=4, refine_rounds=2).hybrid()
+    assert s["budget_breakdown_s"]["total"] == pytest.approx(tm["total"])
+    assert s["budget_breakdown_s"]["round_settle"] == pytest.approx(2 * TimingModel().hybrid()["settle"])
+    assert short["budget_ms"] == pytest.approx(tm["total"] * 1e3)
+    r = s["rounds"]
+    assert r["extra_rounds"] == 2 and r["steps"] == 100
+    assert r["rounds_accepted"] + r["rounds_rejected"] == 2 * r["steps"]
+    assert s["backend"]["rounds"]["extra_rounds"] == 2

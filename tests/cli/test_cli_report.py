@@ -10,7 +10,7 @@ from circuitqp.cli import main
 from helpers_cli import MAV, tree
 
 SMALL = ["--scheduler", "inline", "--no-progress", "--tolerances", "0.5,1,2", "--digipot-bits", "6,8,10",
-         "--coupling-pf", "1,10", "--parts", "TLV9062,OPA2365", "--step", "0.1"]
+         "--coupling-pf", "1,10", "--parts", "TLV9062,OPA2365", "--step", "0.1", "--no-error-budget"]
 
 
 def _cheapest_part(rows, order, budget):
@@ -87,6 +87,10 @@ def test_report_dynamic_off_says_so(tmp_path):
     (["--settling-samples", "30"], "--settling-samples"),
     (["--step", "soon"], "--step"),
     (["--design", "missing.cir"], "--design"),
+    (["--budget-digipot-bits", "0"], "--budget-digipot-bits"),
+    (["--budget-crosstalk-pf", "-1"], "--budget-crosstalk-pf"),
+    (["--budget-sources", "flux capacitor"], "budget-sources"),
+    (["--nic-design", "newest"], "--nic-design"),
 ])
 def test_report_bad_options_exit_2_before_work(tmp_path, capsys, argv, needle):
     out = tmp_path / "r"
@@ -104,3 +108,40 @@ def test_report_out_is_a_file_exit_2_unchanged(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--out" in err and "is a file" in err
     assert tree(tmp_path) == before
+
+
+def test_report_error_budget_from_the_cli_is_the_library_table(tmp_path, capsys):
+    """--budget-sources picks the rows; summary.json and report.md carry the same table."""
+    out = tmp_path / "b"
+    small = [a for a in SMALL if a != "--no-error-budget"]
+    assert main(["report", MAV, "--samples", "8", "--settling-samples", "0", "--out", str(out),
+                 "--budget-sources", "resistor tolerance,ADC quantization"] + small) == 0
+    s = json.loads((out / "summary.json").read_text())
+    rows = s["error_budget"]["rows"]
+    assert [r["source"] for r in rows] == ["resistor tolerance", "ADC quantization", "all (dc)"]
+    md = (out / "report.md").read_text()
+    for r in rows:
+        assert f"| {r['source']} | dc | {r['evaluated']}/{r['samples']} |" in md
+    recs = [json.loads(line) for line in (out / "samples_budget_resistor_tolerance.jsonl").read_text()
+            .splitlines()[1:]]
+    E = np.array([r["err"] for r in recs if r["ok"]])
+    assert rows[0]["rms_error"] == pytest.approx(float(np.sqrt(np.mean((E ** 2).mean(axis=0)))))
+
+
+def test_nic_design_sets_part_margin_and_dynamic_config():
+    """``--nic-design`` picks the op-amp, the DC sweep's NIC margin and the dynamic samples' NIC compensation and
+    margins from :data:`NIC_DESIGNS`; explicit ``--part`` / ``--nic-margin`` still win (e.g. the old -0.01)."""
+    from circuitqp.analysis.dynamic import DynamicConfig
+    from circuitqp.analysis.report import NIC_DESIGNS, ReportConfig, _dyn
+    from circuitqp.realize import PREVIOUS_REFERENCE, REFERENCE
+    assert NIC_DESIGNS["reference"]["part"] == REFERENCE["part"]
+    assert NIC_DESIGNS["reference"]["nic_comp"] == REFERENCE["nic_comp"]
+    assert NIC_DESIGNS["previous"]["nic_comp"] == PREVIOUS_REFERENCE["nic_comp"]
+    for name, d in NIC_DESIGNS.items():
+        c = ReportConfig(problem=MAV, out="unused", nic_design=name)
+        assert (c.part, c.nic_margin) == (d["part"], d["dc_margin"])
+        cfg = DynamicConfig.from_json(_dyn(c, 2))
+        assert (cfg.part, cfg.nic_comp, cfg.nic_margin) == (d["part"], d["nic_comp"], d["nic_margin"])
+    c = ReportConfig(problem=MAV, out="unused", nic_design="reference", nic_margin=-0.01, part="OPA2365")
+    assert (c.part, c.nic_margin) == ("OPA2365", -0.01)
+    assert DynamicConfig.from_json(_dyn(c, 2)).nic_comp == "auto"

@@ -23,7 +23,10 @@ def test_rounds_json_is_the_library_result_and_improves_a_1pct_board(tmp_path, c
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     lib = refine(load_problem(p), rounds=3, board=board_variations(1.0), board_seed=1).as_dict()
     assert [r["rel_error"] for r in out["rounds"]] == [r["rel_error"] for r in lib["rounds"]]
-    assert len(out["rounds"]) == 4
+    # 3 rounds, or fewer when the KKT figure reached the default stop (1e-13: the Krylov combiner is exact after
+    # n + active rounds on a fixed diode state)
+    assert 2 <= len(out["rounds"]) <= 4
+    assert len(out["rounds"]) == 4 or out["rounds"][-1]["kkt"] <= 1e-13
     assert out["rounds"][-1]["rel_error"] < 1e-3 * out["rounds"][0]["rel_error"]   # the parts' error is refined away
     assert out["rounds"][-1]["certificate"]["ok"]
     assert all(r["conductances_fixed"] for r in out["rounds"])
@@ -45,3 +48,17 @@ def test_refinement_options_without_rounds_exit_2(tmp_path):
     assert main(["solve", p, "--board-seed", "3"]) == 2
     assert main(["solve", p, "--rounds", "2", "--regularize", "1e-3"]) == 2
     assert main(["solve", p, "--rounds", "-1"]) == 2
+
+
+def test_accelerate_option_selects_the_stationary_rounds(tmp_path, capsys):
+    """--accelerate none gives the library's stationary rounds; the default Krylov rounds are at least as good."""
+    p = _write(tmp_path, QP)
+    assert main(["solve", p, "--rounds", "2", "--board-seed", "4", "--tolerance", "1", "--accelerate", "none",
+                 "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    lib = refine(load_problem(p), rounds=2, board=board_variations(1.0), board_seed=4, accelerate="none").as_dict()
+    assert [r["rel_error"] for r in plain["rounds"]] == [r["rel_error"] for r in lib["rounds"]]
+    assert main(["solve", p, "--rounds", "2", "--board-seed", "4", "--tolerance", "1", "--json"]) == 0
+    krylov = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert krylov["rounds"][-1]["rel_error"] <= plain["rounds"][-1]["rel_error"]
+    assert main(["solve", p, "--accelerate", "none"]) == 2        # a refinement option without --rounds

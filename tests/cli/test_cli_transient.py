@@ -123,3 +123,49 @@ def test_ngspice_over_its_timeout_is_killed_and_the_caller_survives(tmp_path, ca
     assert code == 1 and "did not finish within 0.5 s" in out.err and out.out == ""
     code, out = run(capsys, write(tmp_path, "rc.cir", RC), "--engine", "ngspice", "--json")
     assert code == 0 and json.loads(out.out)["stable"] is True
+
+
+def _mav_design():
+    from circuitqp.control.qp_builder import mav_qp_example
+    from circuitqp.synth import synthesize
+    return synthesize(mav_qp_example())
+
+
+def test_automatic_stop_covers_the_slowest_mode_and_settles():
+    """step_circuit without a stop: at least the 2 ms default and AUTO_STOP_TIME_CONSTANTS time constants of the
+    slowest mode of the settled circuit (its own eigen-analysis); the run settles inside it."""
+    from circuitqp import simulate as S
+    from circuitqp.sim.stability import analyze_netlist
+    design = _mav_design()
+    nl, step, stop = S.step_circuit(design, realization="opamp")
+    meta = nl.meta["auto_stop"]
+    # the settled circuit: every stepped row source held at the last value of its PWL ramp
+    from circuitqp.realize import copy_netlist
+    settled = copy_netlist(nl)
+    for c in settled.by_role("rowsrc"):
+        c.value, c.wave = c.wave[1][-1][1], None
+    re = analyze_netlist(settled).modes[0]["re"]
+    assert re < 0 and meta["slowest_mode"] == pytest.approx(re, rel=1e-6)
+    assert stop == pytest.approx(max(S.DEFAULT_STOP["opamp"], S.AUTO_STOP_TIME_CONSTANTS / abs(re)), rel=1e-12)
+    assert step == pytest.approx(stop / 1000)
+    res = S.simulate(nl, step, stop)
+    assert res.stable and res.settling_time is not None and res.settling_time < stop
+    assert "auto_stop_extended_to_s" not in res.counters and res.counters["auto_stop_s"] == stop
+
+
+def test_automatic_stop_is_extended_until_settled(monkeypatch):
+    """An automatic stop that is too short (here: half a time constant of the slowest mode, 100 ns floor) is
+    doubled until the run settles; the extended stop is stop * 2**k and the waveform reaches it."""
+    from circuitqp import simulate as S
+    monkeypatch.setattr(S, "AUTO_STOP_TIME_CONSTANTS", 0.5)
+    monkeypatch.setitem(S.DEFAULT_STOP, "opamp", 1e-7)
+    monkeypatch.setattr(S, "AUTO_STOP_EXTENSIONS", 6)
+    nl, step, stop = S.step_circuit(_mav_design(), realization="opamp")
+    tau = 1.0 / abs(nl.meta["auto_stop"]["slowest_mode"])
+    assert stop == pytest.approx(max(1e-7, 0.5 * tau), rel=1e-12)
+    res = S.simulate(nl, step, stop)
+    ext = res.counters["auto_stop_extended_to_s"]
+    k = np.log2(ext / stop)
+    assert k >= 1 and abs(k - round(k)) < 1e-9
+    assert res.stable and res.settling_time is not None and res.settling_time < ext
+    assert res.time[-1] == pytest.approx(ext) and len(res.time) == 1001

@@ -15,10 +15,10 @@ def test_analog_ideal_is_the_exact_steady_state():
 def test_analog_circuit_settles_to_the_optimum_with_a_longer_window():
     qp = mav_qp_example()
     ref = solve_reference(qp).x
-    short = AnalogCircuitBackend(settle_s=5e-4).solve(qp)
+    short = AnalogCircuitBackend(settle_s=2e-6).solve(qp)      # the REFERENCE board settles in ~15 us
     long = AnalogCircuitBackend(settle_s=2e-3).solve(qp)
     assert short.info["status"] == long.info["status"] == "optimal"
-    assert short.latency_s == 5e-4
+    assert short.latency_s == 2e-6
     e_short, e_long = np.abs(short.x - ref).max(), np.abs(long.x - ref).max()
-    # the transient approaches the optimum: the 2 ms sample is closer than the 0.5 ms one, and within 1e-3
+    # the transient approaches the optimum: the 2 ms sample is closer than the 2 us one, and within 1e-3
     assert e_long < e_short and e_long < 1e-3

@@ -390,3 +390,122 @@ def test_mav_array_under_a_pwm_aggressor_in_the_time_domain(mav_design):
     ripple = float(np.ptp(ye[:, ye.shape[1] // 2:], axis=1).max())
     assert ripple > 1e-4                                   # the aggressor is visible in the readout
     assert np.abs(yb - ye).max() < 0.05 * ripple
+
+
+# ------------------------------------------------------------------------------------------ scale machinery
+def _ladder(seed, n=8):
+    rng = np.random.default_rng(seed)
+    comps = [K("V", "V1", ("n0", "0"), 1.0, wave=("PWL", [(0.0, 0.0), (float(rng.uniform(1e-8, 1e-7)), 1.0)]))]
+    for i in range(n):
+        comps.append(K("R", f"R{i}", (f"n{i}", f"n{i + 1}"), float(rng.uniform(100, 1e4))))
+        comps.append(K("C", f"C{i}", (f"n{i + 1}", "0"), float(rng.uniform(1e-12, 1e-9))))
+        comps.append(K("D", f"D{i}", (f"n{i + 1}", "0"), model="DI"))
+        comps.append(K("D", f"DA{i}", (f"n{i + 1}", f"n{i}"), model="DI"))
+        comps.append(K("R", f"RG{i}", (f"n{i + 1}", "0"), float(rng.uniform(1e3, 1e5))))
+        comps.append(K("V", f"VB{i}", (f"b{i}", "0"), float(rng.uniform(-1, 1))))
+        comps.append(K("R", f"RB{i}", (f"b{i}", f"n{i + 1}"), float(rng.uniform(1e3, 1e4))))
+    return rng, Netlist(title="ladder", components=comps, models={"DI": ("D", {"N": 1e-6})})
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10_000), st.lists(st.integers(0, 15), min_size=1, max_size=12))
+def test_vectorized_state_bookkeeping_equals_the_devices(seed, flips):
+    """Law: after any sequence of switches, the integrator's vectorized bookkeeping (state vector, switching-
+    function matrix on a fixed pattern, current/voltage flags) equals what the devices themselves give."""
+    from circuitqp.sim.events import _event_rows
+    from circuitqp.sim.integrator import _PLState
+    _, nl = _ladder(seed)
+    ckt = Circuit(nl, diode="ideal")
+    pls = _PLState(ckt)
+    for k in flips:
+        pls.flip([k % len(ckt.pl)])
+        assert tuple(pls.st.tolist()) == ckt.states()
+        ref = _event_rows(ckt)
+        assert abs(pls.ev - ref).max() == 0.0
+        x = np.random.default_rng(k).standard_normal(ckt.N)
+        assert np.array_equal(pls.ev @ x, ref @ x)
+        cur = np.array([any(not ckt.is_node[i] for i in d.event()[0]) for d in ckt.pl])
+        assert np.array_equal(pls.cur(), cur)
+        G_ref = Circuit(nl, diode="ideal")
+        G_ref.set_states(ckt.states())
+        assert abs(ckt.G - G_ref.G).max() == 0.0          # the switched devices were restamped
+    key = pls.key()
+    pls.flip(np.arange(len(ckt.pl)))
+    pls.set(key)
+    assert pls.key() == key and tuple(pls.st.tolist()) == ckt.states()
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10_000), st.floats(0.5, 2.0), st.integers(0, 4))
+def test_krylov_solve_on_a_nearby_factorization_equals_a_direct_solve(seed, ratio, flips):
+    """Law: for a coefficient within a factor 2 of a cached one (and a few switched diodes), the preconditioned
+    GMRES solve equals the direct sparse solve of G + alpha C."""
+    import scipy.sparse.linalg as spla
+    rng, nl = _ladder(seed)
+    ckt = Circuit(nl, diode="ideal")
+    fc = FactorCache(ckt, krylov_min=0)
+    alpha0 = float(rng.uniform(1e7, 1e10))
+    b = rng.standard_normal(ckt.N)
+    fc.solve(alpha0, b)
+    if flips:
+        states = np.array(ckt.states())
+        states[rng.choice(len(ckt.pl), size=flips, replace=False)] ^= 1
+        ckt.set_states(states)
+    alpha = alpha0 * ratio
+    try:
+        ref = spla.spsolve((ckt.G + alpha * ckt.C).tocsc(), b)
+    except RuntimeError:
+        return                       # a singular switched state set: nothing to compare
+    if not np.all(np.isfinite(ref)):
+        return
+    x = fc.solve(alpha, b)
+    assert np.allclose(x, ref, rtol=1e-8, atol=1e-9 * np.abs(ref).max())
+    if ratio != 1.0:
+        assert fc.counters["krylov_solves"] + fc.counters["factorizations"] >= 2
+
+
+def test_source_vector_equals_the_circuit_sources():
+    """Law: the integrator's folded source vector (DC part once, varying waves per call, constant after the last
+    PWL corner) equals Circuit.u(t) at every time."""
+    from circuitqp.sim.integrator import _source_vector
+    _, nl = _ladder(3)
+    nl.components.append(K("V", "VP", ("p", "0"), 0.0, wave=("PULSE", 0.0, 1.0, 1e-8, 1e-9, 1e-9, 5e-8, 1e-7)))
+    nl.components.append(K("R", "RP", ("p", "n2"), 1e3))
+    ckt = Circuit(nl, diode="ideal")
+    u = _source_vector(ckt)
+    for t in np.concatenate([[0.0], np.geomspace(1e-10, 1e-5, 60)]):
+        assert np.allclose(u(t), ckt.u(t), rtol=0, atol=1e-15)
+
+
+def test_transient_records_only_the_requested_nodes():
+    """``transient(nodes=...)``: only those nets are stored, with the same samples as a full run; an unknown net is
+    an InputError naming it."""
+    _, nl = _ladder(5)
+    full = transient(nl, 1e-8, 1e-6, method="bdf", diode="ideal")
+    part = transient(nl, 1e-8, 1e-6, method="bdf", diode="ideal", nodes=["n3", "n7"])
+    assert list(part.nodes) == ["n3", "n7"]
+    for n in part.nodes:
+        assert np.array_equal(part.nodes[n], full.nodes[n])
+    with pytest.raises(InputError, match="nope"):
+        transient(nl, 1e-8, 1e-6, nodes=["nope"])
+
+
+def test_large_array_operating_point_from_the_sparse_dc_hint():
+    """More than BLOCK_PIVOT_MIN diodes (the 100-variable op-amp array, 1,640 ideal diodes): the operating point
+    takes its diode states from the sparse active-set DC and is consistent (every switching function >= -tol)
+    and solves the MNA of its state set."""
+    from circuitqp import testing
+    from circuitqp.realize import REFERENCE, Parasitics, realize
+    from circuitqp.sim.events import _event_rows, _event_tols, _scales
+    from circuitqp.sim.op import BLOCK_PIVOT_MIN
+    from circuitqp.synth import synthesize
+    design = synthesize(testing.mpc_qp(6, 4, 10))
+    par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=REFERENCE["c_row"], c_nic=REFERENCE["c_nic"])
+    nl = realize(design.netlist, "opamp", nic_comp=REFERENCE["nic_comp"], nic_margin=REFERENCE["nic_margin"],
+                 nic_min_headroom=REFERENCE["nic_min_headroom"], parasitics=par)
+    ckt = Circuit(nl)
+    assert len(ckt.pl) > BLOCK_PIVOT_MIN
+    x = operating_point(ckt, 0.0)
+    g = _event_rows(ckt) @ x
+    assert np.all(g >= -_event_tols(ckt, *_scales(ckt, x)))
+    assert np.allclose((ckt.G @ x), ckt.u(0.0), atol=1e-9 * np.abs(ckt.u(0.0)).max())

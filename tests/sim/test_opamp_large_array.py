@@ -50,7 +50,7 @@ def _dc_x(nl):
     return v, np.asarray(nl.readout.apply(v), float)
 
 
-def _clamp(part="OPA2365"):
+def _clamp(part=REFERENCE["part"]):
     m = PARTS[part]
     return m.v_neg + m.swing, m.v_pos - m.swing
 
@@ -110,11 +110,12 @@ def test_array_beyond_the_rails_is_refused():
     realization of it did saturate an op-amp and was off."""
     qp = testing.mpc_qp(2, 1, 5)
     design = synthesize(qp)
+    kw = {**REF_KW, "part": "OPA2365"}    # the ADA4807 (5 ohm R_O) of REFERENCE fits these rails
     with pytest.raises(RangeError, match=r"row \d+ \(GN\d+\): port .* beyond the clamp by"):
-        realize(design.netlist, "opamp", **REF_KW)
-    old = realize(design.netlist, "opamp", nic_exact=False, nic_margin_tol=1e9, **REF_KW)
+        realize(design.netlist, "opamp", **kw)
+    old = realize(design.netlist, "opamp", nic_exact=False, nic_margin_tol=1e9, **kw)
     v, x = _dc_x(old)
-    lo, hi = _clamp()
+    lo, hi = _clamp("OPA2365")
     y = np.array([val for net, val in v.items() if net.endswith("_y")])
     assert y.max() >= hi - 1e-3 or y.min() <= lo + 1e-3
     xr = solve_reference(qp).x

@@ -1,9 +1,10 @@
 """Regression: a slow crossing (switching function within tolerance at the located event, below -tol just after
 it) used to end in "switching does not advance (Zeno)"; the exact engine now takes the switch and agrees with
-BDF2. The variant is draw 798 of the benchmark's seeded tolerance variants of the REFERENCE MAV array."""
+BDF2. The variant is draw 798 of the benchmark's seeded tolerance variants of the MAV array with the
+previous REFERENCE design (1 nF across R2: circuitqp.realize.PREVIOUS_REFERENCE), where the slow crossing was found."""
 import numpy as np
 
-from circuitqp.realize import REFERENCE, Parasitics, copy_netlist, input_step, realize
+from circuitqp.realize import PREVIOUS_REFERENCE as REFERENCE, Parasitics, copy_netlist, input_step, realize
 from circuitqp.sim.transient import transient
 
 

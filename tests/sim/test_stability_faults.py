@@ -5,7 +5,7 @@ import pytest
 from circuitqp.errors import InputError, NetlistError, SimulationError, SingularCircuitError, UnstableCircuitError
 from circuitqp.netlist.ir import Component as K
 from circuitqp.netlist.ir import Netlist
-from circuitqp.realize import REFERENCE, Parasitics, realize
+from circuitqp.realize import PREVIOUS_REFERENCE, REFERENCE, Parasitics, realize
 from circuitqp.sim.mna import Circuit
 from circuitqp.sim.stability import analyze, analyze_netlist
 from circuitqp.sim.transient import BDFEngine, check_tran, operating_point, transient
@@ -48,7 +48,9 @@ def test_reference_opamp_design_is_stable_and_scs_is_not(mav_design):
     assert v.stable and v.dynamic_order > 50
     assert v.dominant()["re"] < 0
     # the same NICs with the port at the non-inverting input: inactive rows leave the port open -> unstable
-    bad = realize(mav_design.netlist, "opamp", nic_port="scs", nic_comp=REFERENCE["nic_comp"], parasitics=PAR)
+    # (nic_comp="auto" is defined for the ocs port only: the scs check uses the previous 1 nF compensation)
+    bad = realize(mav_design.netlist, "opamp", nic_port="scs", nic_comp=PREVIOUS_REFERENCE["nic_comp"],
+                  parasitics=PAR)
     vb = analyze_netlist(bad)
     assert not vb.stable
     assert any("n" in n for n in vb.dominant()["nets"])

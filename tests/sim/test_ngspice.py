@@ -92,7 +92,7 @@ def test_200_random_qps_through_stock_ngspice_within_1e5(acceptance_set):
     if shutil.which("ngspice") is None:
         pytest.skip("the ngspice program is not installed")
     spec = importlib.util.spec_from_file_location(
-        "ngspice_accuracy", os.path.join(os.path.dirname(__file__), "..", "tools", "ngspice_accuracy.py"))
+        "ngspice_accuracy", os.path.join(os.path.dirname(__file__), "..", "..", "tools", "ngspice_accuracy.py"))
     acc = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(acc)
     errs, failed, agree = [], [], []

@@ -20,7 +20,7 @@ from circuitqp.reference import solve_reference
 from circuitqp.synth import synthesize
 
 _spec = importlib.util.spec_from_file_location(
-    "ngspice_accuracy", os.path.join(os.path.dirname(__file__), "..", "tools", "ngspice_accuracy.py"))
+    "ngspice_accuracy", os.path.join(os.path.dirname(__file__), "..", "..", "tools", "ngspice_accuracy.py"))
 acc = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(acc)
 

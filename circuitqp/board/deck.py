@@ -23,7 +23,7 @@ for the row diodes, parasitic capacitors. In the deck
   array resistor, ``nic_mismatch`` on the NICs, matched to their rows), before the op-amp realization; the NIC
   margins (``REFERENCE["nic_margin"] = "auto"``) are those of the nominal array, as a board designer fixes them.
 
-    from circuitqp.realize_deck import board_netlist, board_deck
+    from circuitqp.board.deck import board_netlist, board_deck
     nl = board_netlist(design.netlist, part="OPA2365", board_seed=3)
     text = board_deck(nl, design.netlist, tran={"step": 1e-6, "stop": 1e-3})
 """

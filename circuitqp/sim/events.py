@@ -1,0 +1,65 @@
+"""Switching functions of the piecewise-linear devices and the scales their tolerances use, shared by the
+operating point (circuitqp.sim.op), the exact engine and the stiff integrator (one definition, no cycle)."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from circuitqp.errors import SingularCircuitError
+from circuitqp.sim.mna import Circuit
+
+
+def _scales(ckt: Circuit, x: np.ndarray):
+    v = np.abs(x[ckt.is_node]).max(initial=0.0)
+    i = np.abs(x[~ckt.is_node]).max(initial=0.0)
+    return max(v, 1e-3), max(i, 1e-9)
+
+
+def _event_rows(ckt: Circuit) -> sp.csr_matrix:
+    """Switching functions of the piecewise-linear devices in their present states, (n_pl, N) CSR; cached per
+    state tuple on the circuit (a device's switching function depends on its state only)."""
+    cache = ckt.__dict__.setdefault("_event_rows_cache", {})
+    key = ckt.states()
+    hit = cache.get(key)
+    if hit is not None:
+        return hit
+    dev = ckt.__dict__.setdefault("_event_dev_cache", {})
+    idxs, coefs = [], []
+    for k, d in enumerate(ckt.pl):
+        ic = dev.get((k, key[k]))
+        if ic is None:
+            ic = dev[(k, key[k])] = d.event()
+        idxs.append(ic[0])
+        coefs.append(ic[1])
+    lens = np.fromiter(map(len, idxs), dtype=np.int64, count=len(idxs))
+    rows = np.repeat(np.arange(len(idxs)), lens)
+    cols = np.fromiter((i for idx in idxs for i in idx), dtype=np.int64, count=int(lens.sum()))
+    vals = np.fromiter((c for coef in coefs for c in coef), dtype=float, count=int(lens.sum()))
+    out = sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
+    if len(cache) > 4096:
+        cache.clear()
+    cache[key] = out
+    return out
+
+
+def _event_tols(ckt: Circuit, vs: float, is_: float) -> np.ndarray:
+    tol = np.empty(len(ckt.pl))
+    for k, d in enumerate(ckt.pl):
+        idx, _ = d.event()
+        cur = any(not ckt.is_node[i] for i in idx)
+        tol[k] = 1e-9 * is_ + 1e-15 if cur else 1e-9 * vs + 1e-12
+    return tol
+
+
+def _factor(ckt: Circuit, M: sp.spmatrix, what: str = "DC"):
+    try:
+        lu = spla.splu(sp.csc_matrix(M))
+    except RuntimeError:
+        raise SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
+                                   + ", ".join(ckt.null_names(M))) from None
+    d = np.abs(lu.U.diagonal())
+    if d.size and d.min() <= 1e-14 * max(d.max(), 1e-300):
+        raise SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
+                                   + ", ".join(ckt.null_names(M)))
+    return lu
