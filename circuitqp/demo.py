@@ -155,9 +155,11 @@ def _report(out_dir: str, quick: bool, report: dict) -> None:
     s = run_report(prob, sub, samples=n, no_progress=True)
     report["report/mav"] = s
     st = s.get("settling_time_s") or {}
-    print(f"    RMS error {s.get('rms_error')}, {s.get('rms_error_pct_range')} % of range, "
-          f"{s.get('samples')} samples; settling median {st.get('median')} s, p95 {st.get('p95')} s; "
-          f"stable fraction {s.get('stable_fraction')}")
+    def g(v, unit=""):
+        return "n/a" if v is None else f"{v:.3g}{unit}"
+    print(f"    RMS error {g(s.get('rms_error'))}, {g(s.get('rms_error_pct_range'))} % of range, "
+          f"{s.get('samples')} samples; settling median {g(st.get('median'), ' s')}, p95 {g(st.get('p95'), ' s')}; "
+          f"stable fraction {g(s.get('stable_fraction'))}")
 
 
 def _fig6(out_dir: str, quick: bool, report: dict, files: dict) -> None:
