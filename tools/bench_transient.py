@@ -16,7 +16,7 @@ the other (``--mc-ngspice K`` of them, or as many as fit in ``--mc-ngspice-budge
 the time for N is the median run time x N and is marked as extrapolated).
 
 ``--equal-accuracy``: both engines' error against a fine-step ngspice reference (gear, reltol 1e-6, TMAX = step/20)
-on the ``--cases``; ngspice swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-3/1e-4, TMAX = step or 10 steps;
+on the ``--cases``; ngspice swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-2/1e-3/1e-4, TMAX = step, 10 or 100 steps;
 abstol 1e-12, vntol 1 uV, every diode N = 1e-4 instead of the deck's .op-accuracy options); the ratio uses the
 fastest ngspice setting at least as accurate as the native run (a lower bound of the native advantage: the
 native error includes the ideal-switch vs N = 1e-4 diode model difference).
@@ -327,6 +327,10 @@ NG_SETTINGS = [  # ngspice transient settings swept by --equal-accuracy: (label,
     ("trap reltol=1e-3 tmax=10 step", {"method": "trap", "reltol": 1e-3}, 10.0),
     ("gear reltol=1e-3 tmax=10 step", {"method": "gear", "reltol": 1e-3}, 10.0),
     ("gear reltol=1e-4 tmax=10 step", {"method": "gear", "reltol": 1e-4}, 10.0),
+    # looser than the native run's accuracy may need: ngspice's fastest honest settings
+    ("trap reltol=1e-2 tmax=10 step", {"method": "trap", "reltol": 1e-2}, 10.0),
+    ("gear reltol=1e-2 tmax=10 step", {"method": "gear", "reltol": 1e-2}, 10.0),
+    ("trap reltol=1e-2 tmax=100 step", {"method": "trap", "reltol": 1e-2}, 100.0),
 ]
 NG_REFERENCE = ("gear reltol=1e-6 tmax=step/20", {"method": "gear", "reltol": 1e-6}, 0.05)
 NG_COMMON = {"abstol": 1e-12, "vntol": 1e-6, "itl4": 100}   # transient tolerances shared by every setting
