@@ -288,7 +288,7 @@ def nic_headroom(netlist: Netlist) -> dict:
     weaker (resistor tolerances) before the array turns unstable; 1.0 for an open port (inactive row)."""
     import scipy.sparse.linalg as spla
     from circuitqp.sim.mna import Circuit
-    from circuitqp.sim.transient import operating_point
+    from circuitqp.sim.op import operating_point
     nl = copy_netlist(netlist)
     ckt = Circuit(nl)
     operating_point(ckt)
@@ -409,7 +409,7 @@ def _raise_unfit(unfit, model):
 def _dc_voltages(netlist: Netlist):
     """{net: V} of the ideal array's DC operating point, None when it cannot be computed."""
     from circuitqp.sim.mna import Circuit
-    from circuitqp.sim.transient import operating_point
+    from circuitqp.sim.op import operating_point
     from circuitqp.errors import CircuitQPError
     try:
         ckt = Circuit(netlist.copy())

@@ -375,7 +375,7 @@ class FixedCircuit:
             self._on = on
         elif self.engine == "native":
             from circuitqp.sim.mna import Circuit
-            from circuitqp.sim.transient import operating_point
+            from circuitqp.sim.op import operating_point
             ckt = Circuit(self.board)
             x = operating_point(ckt)
             volts = {GROUND: 0.0, **{nm: float(x[ckt.index[nm]]) for nm in self.board.nodes() if nm != GROUND}}
@@ -661,30 +661,12 @@ def _unscale(qp: QP, res: RefineResult, d: np.ndarray, reference, why: str) -> R
         res.reference = {"solver": ref.solver, "objective": float(ref.objective)}
     return res
 
-def _refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = None, board_seed: int | None = None,
-           tolerance: float = 0.0, board=None, reference: str | None = "daqp", timings: PartTimings | None = None,
-           config=None, hessian: str = "exact", timeout: float = 60.0, dac_bits: int | None = None,
-           adc_bits: int | None = None, eps_prior: float = 0.02, margin: float = 10.0, stop_kkt: float = 1e-13,
-           max_retries: int = 4, design=None, dual_step: bool = True, guard: float | None = None,
-           stop_when=None, accelerate: str = "anderson", window: int = 50, drop_negative: bool = True,
-           lam_weight: float | None = None, scale_variables: str = "none",
-           reject_growth: float = 10.0) -> RefineResult:
-    """Solve ``qp`` on a fixed analog array with ``rounds`` refinement rounds after the one-shot round 0.
 
-    engine: "ideal" (exact piecewise-linear DC of the board, circuitqp.sim.dc), "native" (the native engine's DC
-    operating point, circuitqp.sim.transient), "ngspice" (``.op`` in the killable worker, ``timeout`` s).
-    rho: proximal weight; None = 0 for a positive definite H, :func:`choose_rho` for a singular one; a number
-    forces it. board: variation specs (circuitqp.board.variations), or None with ``tolerance`` % > 0 (or a
-    ``board_seed``) for :func:`board_variations`; the parts are drawn once with ``board_seed`` (default 0).
-    reference: "daqp"/"qpoases" for rel_error (casadi; None skips it). dac_bits/adc_bits: quantize row sources
-    and readings over +-v_rail. Signed multiplier corrections: the active rows get a dual margin
-    beta = margin * eps * |last multiplier change|_inf (eps: the board's measured contraction, ``eps_prior``
-    until measured) and the margin's own response (solve B, once per active set) is subtracted by superposition
-    (docs/refinement.md); ``dual_step``: a fallback round's dual Newton step for rows pulled off; ``guard`` (V):
-    smallest reverse voltage of a non-conducting row (default 1e-4 for ngspice, else 0). stop_kkt: stop once the
-    KKT figure is below it; ``stop_when(round) -> bool``: another stop test. ``design``: reuse a synthesized
-    design of H + rho I. Raises RefineError / the InputError family for bad input, SimulationError when the
-    board has no operating point for the design's own inputs."""
+def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, reference, timings, config, hessian,
+            timeout, dac_bits, adc_bits, eps_prior, margin, stop_kkt, max_retries, design, dual_step, guard,
+            stop_when, accelerate, window, drop_negative, lam_weight, reject_growth) -> RefineResult:
+    """The run of :func:`refine` on ``qp`` as given (no variable scaling); every argument as there (no defaults
+    here: :func:`refine` is the one place that states them)."""
     from circuitqp.certificate import certify
     from circuitqp.synth import ArrayConfig, synthesize
     t_wall = _time.perf_counter()

@@ -504,7 +504,7 @@ class CrosstalkEvaluator:
         if hit is not None:
             return hit
         import scipy.sparse.linalg as spla
-        from circuitqp.sim.transient import _event_rows, _event_tols, _scales
+        from circuitqp.sim.events import _event_rows, _event_tols, _scales
         ckt = self.ckt
         ckt.set_states(key)
         lu = spla.splu(ckt.G.tocsc())
@@ -551,7 +551,7 @@ class CrosstalkEvaluator:
             if np.all(g >= -sm.tol_g):
                 return sm.R @ w + self.ro_off, sm, g
         # new state set: the engine's own operating-point search (greedy from the last set, then Lemke)
-        from circuitqp.sim.transient import operating_point
+        from circuitqp.sim.op import operating_point
         self.misses += 1
         self.ckt.set_values({n: float(v) for n, v in zip(self.circ.rowsrc, vin)})
         operating_point(self.ckt, 0.0, hint=None if sm is None else sm.states)

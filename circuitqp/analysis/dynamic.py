@@ -199,7 +199,7 @@ def ripple_nodes(nl, sources, times, harmonics: int = 256) -> dict:
 
     from circuitqp.netlist.waveforms import Pulse
     from circuitqp.sim.mna import Circuit
-    from circuitqp.sim.transient import operating_point
+    from circuitqp.sim.op import operating_point
     times = np.atleast_1d(np.asarray(times, float))
     base, waves = quiet(nl)
     base_ck = Circuit(base)

@@ -179,9 +179,10 @@ def default_candidates() -> list:
 
 
 # ------------------------------------------------------------------------------------------------ the step
-def mav_like_qp(rng, h, K: int = 4):
-    """(h (4,), A (K+8, 4), b (K+8,)) of a MAV-shaped filter QP: K CBF rows (random, row 0 active), the CLF row,
-    the 7 box rows in ``circuitqp.board.model.BOX_ROWS`` order."""
+def mav_like_qp(rng, h, K: int = 4, push: float | None = -8.0):
+    """(h (4,), A (K+8, 4), b (K+8,)) of a MAV-shaped filter QP: K CBF rows (random), the CLF row (delta
+    coefficient -1), the 7 box rows in ``circuitqp.board.model.BOX_ROWS`` order. ``push``: offset (m/s^2) of CBF
+    row 0, negative = a row that must be pushed against (active); None keeps its random offset."""
     from circuitqp.board.model import BOX_ROWS
     A = np.zeros((K + 1 + 7, 4))
     A[:K, :3] = rng.uniform(-30, 30, (K, 3))
@@ -189,7 +190,8 @@ def mav_like_qp(rng, h, K: int = 4):
     A[K, 3] = -1.0
     b = np.empty(K + 1 + 7)
     b[:K + 1] = rng.uniform(5, 40, K + 1)
-    b[0] = -8.0
+    if push is not None:
+        b[0] = push
     box = rng.uniform(4, 8, 3)
     for r, (j, sg) in enumerate(BOX_ROWS):
         A[K + 1 + r, j] = sg
@@ -274,7 +276,7 @@ def _draws(cfg, draws: int, seed: int, sample_s: float, codes: bool, full: bool 
     error)."""
     from circuitqp.board.model import Board
     from circuitqp.sim.stability import analyze
-    from circuitqp.sim.transient import operating_point
+    from circuitqp.sim.op import operating_point
     (h, A, b), (h2, A2, b2) = step_qps(cfg, codes)
     x_star = qp_optimum(h2, A2, b2) if full else None
     ranges = np.asarray(cfg.ranges, float)

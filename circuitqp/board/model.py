@@ -891,7 +891,7 @@ class Board:
 
     def reset(self, prog: Program) -> np.ndarray:
         """Program the board and put it at its DC operating point (power-up settled); returns the state."""
-        from circuitqp.sim.transient import operating_point
+        from circuitqp.sim.op import operating_point
         self.apply(prog)
         self._hold_sources()
         self.x = operating_point(self.ckt, 0.0)
@@ -1009,7 +1009,7 @@ class Board:
     def _sim_failed(self, exc) -> dict:
         """The event-driven engine gave up (e.g. no consistent switch state): the step is reported not stable with
         the message, and the board restarts from the DC operating point of its present settings."""
-        from circuitqp.sim.transient import operating_point
+        from circuitqp.sim.op import operating_point
         self._hold_sources()
         self.counters["sim_failed"] = self.counters.get("sim_failed", 0) + 1
         self.counters["steps"] += 1

@@ -3,27 +3,15 @@ continuous transient across the DAC updates, the firmware map solves the QP, par
 import numpy as np
 import pytest
 
-from circuitqp.board.model import BOX_ROWS, Board, BoardConfig, BoardError, dac_names
+from circuitqp.board.design import mav_like_qp
+from circuitqp.board.model import Board, BoardConfig, BoardError, dac_names
 from circuitqp.control.fastqp import solve_diag_qp
 from circuitqp.sim.mna import Circuit
 
 
 def _qp(rng, K=4, active=False):
     """A MAV-shaped QP: K CBF rows on mu_qp, the CLF row (delta coefficient -1), the 7 box rows."""
-    h = np.array(BoardConfig().h_design)
-    A = np.zeros((K + 1 + 7, 4))
-    A[:K, :3] = rng.uniform(-30, 30, (K, 3))
-    A[K, :3] = rng.uniform(-5, 5, 3)
-    A[K, 3] = -1.0
-    b = np.empty(K + 1 + 7)
-    b[:K + 1] = rng.uniform(5, 40, K + 1)
-    if active:
-        b[0] = -8.0                     # a CBF row that must be pushed against
-    box = rng.uniform(4, 8, 3)
-    for r, (j, sg) in enumerate(BOX_ROWS):
-        A[K + 1 + r, j] = sg
-        b[K + 1 + r] = 0.0 if j == 3 else box[j]
-    return h, A, b
+    return mav_like_qp(rng, BoardConfig().h_design, K, push=-8.0 if active else None)
 
 
 @pytest.fixture(scope="module")

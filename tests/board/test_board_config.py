@@ -4,8 +4,8 @@ rheostat ratio."""
 import numpy as np
 import pytest
 
-from circuitqp.board.design import board_config
-from circuitqp.board.model import BOX_ROWS, Board, BoardConfig, BoardError, board_template, realize_board
+from circuitqp.board.design import board_config, mav_like_qp
+from circuitqp.board.model import Board, BoardConfig, BoardError, board_template, realize_board
 from circuitqp.realize import PREVIOUS_REFERENCE, REFERENCE, AutoComp
 
 
@@ -62,17 +62,7 @@ def test_reference_board_general_engine_takes_a_diode_switching_step():
     row becomes active, then inactive) on the REFERENCE board, by the event-driven engine alone (fast=False)."""
     rng = np.random.default_rng(5)
     K = 4
-    h = np.array(BoardConfig().h_design)
-    A = np.zeros((K + 1 + 7, 4))
-    A[:K, :3] = rng.uniform(-30, 30, (K, 3))
-    A[K, :3] = rng.uniform(-5, 5, 3)
-    A[K, 3] = -1.0
-    b = np.empty(K + 1 + 7)
-    b[:K + 1] = rng.uniform(5, 40, K + 1)
-    box = rng.uniform(4, 8, 3)
-    for r, (j, sg) in enumerate(BOX_ROWS):
-        A[K + 1 + r, j] = sg
-        b[K + 1 + r] = 0.0 if j == 3 else box[j]
+    h, A, b = mav_like_qp(rng, BoardConfig().h_design, K, push=None)
     b_act = b.copy()
     b_act[0] = -8.0
     bd = Board(BoardConfig.reference(), seed=13, fast=False)

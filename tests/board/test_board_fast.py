@@ -5,27 +5,15 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from circuitqp.board.design import mav_like_qp
 from circuitqp.board.kernels import closed_form_step, secular_rank1
-from circuitqp.board.model import BOX_ROWS, Board, BoardConfig
+from circuitqp.board.model import Board, BoardConfig
 
 FIELDS = ("A", "B", "Bd", "Oy", "Ow", "Od", "Odd")
 
 
 def _qp(rng, K=4, push=None):
-    h = np.array(BoardConfig().h_design)
-    A = np.zeros((K + 1 + 7, 4))
-    A[:K, :3] = rng.uniform(-30, 30, (K, 3))
-    A[K, :3] = rng.uniform(-5, 5, 3)
-    A[K, 3] = -1.0
-    b = np.empty(K + 1 + 7)
-    b[:K + 1] = rng.uniform(5, 40, K + 1)
-    if push is not None:
-        b[0] = push
-    box = rng.uniform(4, 8, 3)
-    for r, (j, sg) in enumerate(BOX_ROWS):
-        A[K + 1 + r, j] = sg
-        b[K + 1 + r] = 0.0 if j == 3 else box[j]
-    return h, A, b
+    return mav_like_qp(rng, BoardConfig().h_design, K, push=push)
 
 
 def _close(red_a, red_b, rtol):
