@@ -8,7 +8,8 @@ through library calls (no subcommand strings, no subprocess besides the ngspice 
 
 Files in OUT: the netlists + readout maps, fig6.png and demo_summary.json (written together at the end), the
 folders mav_<backend>_<rate>hz/ and report_mav/ (each replaced as a whole by its stage), mav_clf_cbf_qp.json.
-A stage that fails is reported (``failed: ...``) and the demo exits 1 after writing what succeeded.
+A stage that fails is reported (``failed: ...``) and the demo exits 1 after writing what succeeded (4 when an
+answer failed its KKT certificate: never a wrong number with exit 0).
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ def _verify(out_dir: str, report: dict, files: dict) -> None:
     from circuitqp.reference import solve_reference
     from circuitqp.sim.ngspice_proc import run_op_isolated
     from circuitqp.synth import synthesize
+    bad = []
     for name, make in (("mav_clf_cbf_qp", mav_qp_example), ("mav_saturation_qp", saturation_qp_example)):
         qp = make()
         ref = solve_reference(qp)
@@ -57,6 +59,11 @@ def _verify(out_dir: str, report: dict, files: dict) -> None:
             print(f"    KKT certificate: ideal {certs['ideal']}, ngspice {certs['ngspice']}{note}")
             report[f"{name}/{method}"] = {**design.summary(), "ideal_rel_error": e_i, "ngspice_rel_error": e_n,
                                           "certificate": certs}
+            if method == "exact" and failed_any:
+                bad.append(f"{name} ({method}): " + ", ".join(f"{k} {v}" for k, v in certs.items() if v != "ok"))
+    if bad:
+        from circuitqp.errors import CertificateError
+        raise CertificateError("answers failed their KKT certificate: " + "; ".join(bad))
 
 
 def _refine(quick: bool, report: dict) -> None:
@@ -71,39 +78,86 @@ def _refine(quick: bool, report: dict) -> None:
           f"{'ok' if res.rounds[-1].certificate.ok else 'FAILED'}")
     report["refine/mav_1pct"] = {"rel_error": errs, "analog_time_s": res.analog_time_s,
                                  "certified": bool(res.rounds[-1].certificate.ok), "stopped": res.stopped}
+    if not res.rounds[-1].certificate.ok:
+        from circuitqp.errors import CertificateError
+        c = res.rounds[-1].certificate
+        raise CertificateError(f"refinement: the final answer failed its KKT certificate "
+                               f"({c.failures[0]['condition'] if c.failures else '?'})", c)
+
+
+def settling_moved(settling_s) -> dict:
+    """Per-step settling of a board flight (``settling_s`` (M,) s, NaN = not settled by the ADC sample, 0 = no ADC
+    net moved by one LSB: the step changed nothing the ADC can see): {"steps", "moved" (steps with settling > 0
+    or not settled), "not_settled", "median_s", "p95_s" (over the moved steps, not settled = +inf; None when
+    none moved or the p95 step did not settle), "max_s" (over the settled moved steps)}."""
+    st = np.asarray(settling_s, float)
+    moved = st[~(st == 0)]
+    inf = np.where(np.isnan(moved), np.inf, moved)
+    fin = moved[np.isfinite(moved)]
+    q = lambda p: None if not moved.size or not np.isfinite(np.quantile(inf, p, method="higher")) else \
+        float(np.quantile(inf, p, method="higher"))
+    return {"steps": int(st.size), "moved": int(moved.size), "not_settled": int(np.isnan(st).sum()),
+            "median_s": q(0.5), "p95_s": q(0.95), "max_s": float(fin.max()) if fin.size else None}
 
 
 def _board(out_dir: str, quick: bool, report: dict) -> None:
     from circuitqp.control.fleet import fly_board
-    dur = 0.5 if quick else 2.0
-    print(f"  board in the loop: Fig. 5 at 1 kHz with fixed board 0 (analog-circuit), {dur:g} s")
-    f = fly_board(0, duration=dur)
+    from circuitqp.control.flight import board_config
+    dur = 3.0 if quick else 6.0
+    _, cfg = board_config(None)
+    comp = f"{cfg.nic_comp * 1e9:g} nF across R2" if isinstance(cfg.nic_comp, (int, float)) else "C_Z auto"
+    print(f"  board in the loop: Fig. 5 at 1 kHz with fixed board 0 (analog-circuit, BoardConfig() = the "
+          f"{board_config(cfg)[0]} design: {cfg.part}, {comp}), {dur:g} s (hover, ascent from 1 s, first contact "
+          "with the ceiling at 2.5 s)")
+    f = fly_board(0, duration=dur, config=cfg)
     s = f["summary"]
-    rtf = dur / f["wall_s"] if f["wall_s"] > 0 else float("nan")
-    st = f["settling_s"][np.isfinite(f["settling_s"])]
-    print(f"    collisions {s.get('collisions')}, min barrier {f['min_barrier']:.4g}, real-time factor {rtf:.3g}, "
-          f"settling median {np.median(st) if st.size else float('nan'):.3g} s over {st.size} steps")
+    n = len(f["status"])
+    stat = {k: int(np.count_nonzero(f["status"] == k)) for k in ("optimal", "infeasible", "unstable")}
+    other = n - sum(stat.values())
+    print(f"    collisions {s.get('collisions')}, min barrier {f['min_barrier']:.4g}; {dur:g} s of flight in "
+          f"{f['cpu_s']:.3g} s CPU = {dur / f['cpu_s']:.3g}x real time on one core (board build included; wall "
+          f"{f['wall_s'] + f['build_s']:.3g} s on a shared machine)")
+    print(f"    answers: {stat['optimal']} of {n} steps passed the MCU's row check (violation <= 0.5 m/s^2, "
+          f"BoardCircuitBackend.check_tol) and were used; {stat['infeasible']} failed it and "
+          f"{stat['unstable']} were unstable steps (the board's transient gave up and restarted from its DC point): "
+          f"the loop took its relaxed fallback there" + (f"; {other} other" if other else ""))
+    sm = settling_moved(f["settling_s"])
+    ms = lambda v: "n/a (not settled)" if v is None else f"{v * 1e3:.3g} ms"
+    if sm["moved"] == 0:
+        print(f"    settling: no step moved an ADC net by one LSB (the QP did not change), so no settling time "
+              f"was measured")
+    else:
+        p95 = ms(sm["p95_s"]) if sm["p95_s"] is not None else (
+            f"none (more than 5 % of them did not settle by the {f['sample_s'] * 1e3:g} ms ADC sample)")
+        print(f"    settling of the {sm['moved']} of {n} steps that moved an ADC net by >= 1 LSB: median "
+              f"{ms(sm['median_s'])}, p95 {p95}, max of the settled {ms(sm['max_s'])}; {sm['not_settled']} not "
+              f"settled by the {f['sample_s'] * 1e3:g} ms ADC sample")
     report["board/0"] = {"collisions": s.get("collisions"), "min_barrier": f["min_barrier"],
-                         "real_time_factor": rtf, "counters": f["counters"]}
-    row, line = table_i_line(f["settling_s"])
+                         "real_time_factor_cpu": dur / f["cpu_s"], "cpu_s": f["cpu_s"], "answers": stat,
+                         "settling": sm, "counters": f["counters"]}
+    row, line = table_i_line(f["settling_s"], pots_written=f["pots_written"])
     print(f"    {line}")
     report["board/0"]["table_i"] = row
 
 
-def table_i_line(settling_s, quantile: float = 0.95) -> tuple:
+def table_i_line(settling_s, quantile: float = 0.95, pots_written=None) -> tuple:
     """(row, text) of Table I's hybrid row from a board's simulated per-step settling times ``settling_s`` (s,
     NaN = not settled; :func:`circuitqp.control.timing.table_i_from_board`: interface times from the parts'
-    datasheets + the settling ``quantile``, counted once) against the paper's 0.6 ms."""
+    datasheets + the settling, counted once) against the paper's 0.6 ms. ``pots_written`` (one count per step):
+    each step's SPI time counts the rheostats it wrote and the row is the ``quantile`` of the per-step times."""
     from circuitqp.control.timing import table_i_from_board
-    r = table_i_from_board(settling_s, quantile=quantile)
+    r = table_i_from_board(settling_s, quantile=quantile, pots_written=pots_written)
     b = r["breakdown_ms"]
+    over = "per-step times" if pots_written is not None else "settling times"
     if r["time_ms"] is None:
-        return r, (f"Table I from the simulation: no hybrid step time — the settling p{quantile * 100:g} step did "
-                   f"not settle by the ADC sample (paper: {r['paper_ms']:g} ms)")
+        return r, (f"Table I from the simulation: no hybrid step time — the p{quantile * 100:g} of the {over} is a "
+                   f"step that did not settle by the ADC sample (paper: {r['paper_ms']:g} ms)")
     iface = r["time_ms"] - b["settle"]
-    return r, (f"Table I from the simulation: hybrid {r['time_ms']:.3f} ms = interface {iface:.3f} ms + settling "
-               f"p{quantile * 100:g} {b['settle']:.3f} ms (paper: {r['paper_ms']:g} ms) -> highest loop rate "
-               f"{r['loop_hz']:g} Hz (max {r['max_hz']:.0f} Hz)")
+    pots = "" if pots_written is None else f", {r['pots_written']} digipot writes"
+    return r, (f"Table I from the simulation (p{quantile * 100:g} of the {over} over all {np.size(settling_s)} "
+               f"steps): hybrid {r['time_ms']:.3f} ms = interface {iface:.3f} ms{pots} + settling "
+               f"{b['settle']:.3f} ms (paper: {r['paper_ms']:g} ms) -> highest loop rate {r['loop_hz']:g} Hz "
+               f"(max {r['max_hz']:.0f} Hz)")
 
 
 def _fitted_model_flight(out_dir: str, quick: bool, report: dict) -> None:
@@ -123,7 +177,12 @@ def _fitted_model_flight(out_dir: str, quick: bool, report: dict) -> None:
         res = fly(rate, "analog-model", duration=dur, error_model=model)
     s = json.loads(json.dumps(res.summary, default=_jsonable))
     report[f"mav/analog-model-fitted/{rate:g}"] = s
-    print(f"    {rate:g} Hz: collisions {s.get('collisions')}, min barrier {s.get('min_barrier'):.4g}")
+    b = s.get("budget_breakdown_s") or {}
+    lat = float((s.get("backend") or {}).get("latency_s") or 0.0)
+    src = "the model's settling p95" if lat > 0 and b.get("settle") == lat else "the calibrated settle term"
+    print(f"    {rate:g} Hz: collisions {s.get('collisions')}, min barrier {s.get('min_barrier'):.4g}; computation "
+          f"delay {b.get('total', float('nan')) * 1e3:.3g} ms (settling counted once: {src} "
+          f"{b.get('settle', float('nan')) * 1e6:.3g} us)")
 
 
 def _mav(out_dir: str, quick: bool, report: dict) -> None:
@@ -132,7 +191,9 @@ def _mav(out_dir: str, quick: bool, report: dict) -> None:
     dur = 4.0 if quick else 20.0
     for rate, backend in ((100.0, "digital"), (1000.0, "analog-model")):
         sub = os.path.join(out_dir, f"mav_{backend}_{rate:g}hz")
-        print(f"  closed loop: {rate:g} Hz, backend {backend}, {dur:g} s -> {sub}")
+        what = " (iid Gaussian error, 1 % of each output's range: the backend's default)" \
+            if backend == "analog-model" else ""
+        print(f"  closed loop: {rate:g} Hz, backend {backend}{what}, {dur:g} s -> {sub}")
         res, compare = fly_with_comparison(rate, backend, duration=dur)
         s = res.summary
         title = f"{rate:g} Hz, {backend}: collisions {s['collisions']}, min B {s['min_barrier']:.3g}"
@@ -157,9 +218,14 @@ def _report(out_dir: str, quick: bool, report: dict) -> None:
     st = s.get("settling_time_s") or {}
     def g(v, unit=""):
         return "n/a" if v is None else f"{v:.3g}{unit}"
-    print(f"    RMS error {g(s.get('rms_error'))}, {g(s.get('rms_error_pct_range'))} % of range, "
-          f"{s.get('samples')} samples; settling median {g(st.get('median'), ' s')}, p95 {g(st.get('p95'), ' s')}; "
-          f"stable fraction {g(s.get('stable_fraction'))}")
+    sett = s.get("settling") or {}
+    us = lambda v: "n/a" if v is None else f"{v * 1e6:.3g} us"
+    n_ok = round(s["dc_valid_fraction"] * s["samples"])
+    print(f"    NIC design {s.get('nic_design')}: DC RMS error {g(s.get('rms_error'))}, "
+          f"{g(s.get('rms_error_pct_range'))} % of range over the {n_ok} of {s.get('samples')} samples with an "
+          f"operating point; op-amp realization, {s.get('settling_samples')} samples, DAC update from rest: settling "
+          f"median {us(st.get('median'))}, p95 {us(st.get('p95'))} ({sett.get('not_settled', 'n/a')} not "
+          f"settled); stable fraction {g(s.get('stable_fraction'))}")
 
 
 def _fig6(out_dir: str, quick: bool, report: dict, files: dict) -> None:
@@ -186,15 +252,17 @@ def _jsonable(o):
 
 
 def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
-    """Run the demo into ``out_dir`` (``quick``: 4 s flights, 200 report samples, 4 s Fig. 6 flight); returns the
-    exit code (0, or 1 when a stage failed; the failures are in demo_summary.json)."""
+    """Run the demo into ``out_dir`` (``quick``: 4 s flights, 200 report samples, a 3 s board flight, 4 s Fig. 6
+    flight); returns the exit code: 0, 4 when an answer failed its KKT certificate (the exact-Hessian circuits
+    against casadi, the refinement's final round), else 1 when a stage failed (the failures are in
+    demo_summary.json)."""
     from circuitqp.fileio import atomic_write_many, check_output_dir
     check_output_dir(out_dir, "--out")
     os.makedirs(out_dir, exist_ok=True)
     report, files, failed = {}, {}, {}
     print("circuitqp demo — QP -> analog resistor array -> SPICE, verified against casadi (daqp)")
-    _verify(out_dir, report, files)
-    for stage, fn in (("refine", lambda: _refine(quick, report)),
+    for stage, fn in (("verify", lambda: _verify(out_dir, report, files)),
+                      ("refine", lambda: _refine(quick, report)),
                       ("mav", lambda: _mav(out_dir, quick, report)),
                       ("report", lambda: _report(out_dir, quick, report)),
                       ("fitted-model flight", lambda: _fitted_model_flight(out_dir, quick, report)),
@@ -210,4 +278,6 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
     files[os.path.join(out_dir, "demo_summary.json")] = json.dumps(report, indent=1, default=_jsonable)
     atomic_write_many(files)
     print(f"  wrote {out_dir}/ (netlists, readout maps, demo_summary.json)")
+    if any(v.startswith("CertificateError") for v in failed.values()):
+        return 4            # an answer failed its certificate (the CLI's exit code for that)
     return 1 if failed else 0

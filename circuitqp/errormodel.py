@@ -10,6 +10,12 @@ there, a per-board gain/bias drawn once per flight, AR(1) residuals (:data:`TERM
 fitted from closed-loop flight logs by :func:`fit_flight_error_model` (here, below control, so
 ``circuitqp.control.validate`` can fit it; re-exported by :mod:`circuitqp.analysis.errormodel`). Its terms live in
 ``ErrorModel.structure`` (file format version 2; version-1 files, without it, still load). docs/error_model.md.
+
+The per-active-set model (:data:`SET_TERMS`, :class:`SetSampler`, ``structure["kind"] == "sets"``) is fitted by
+:func:`fit_set_error_model` from calibration boards' answers to a QP sequence (not from flights): per active set of
+the exact answer (:func:`active_key`) an affine map from the exact answer and its multipliers to the error of all
+four variables (mu_qp and delta), each calibration board's own map kept so a flight draws a board with their
+covariance, the board's ADC readout grid, and an AR(1) residual.
 """
 from __future__ import annotations
 
@@ -177,7 +183,11 @@ class ErrorModel:
     def sampler(self, rng: np.random.Generator, terms=None) -> "ErrorSampler":
         """Per-flight error generator (:class:`ErrorSampler`) drawing from ``rng``. ``terms``: the structured terms
         switched on (subset of :data:`TERMS`; default all when the model has a ``structure``), or ``()`` / "iid"
-        for the unstructured model (bias + gain x_ref + N(0, cov) iid per step, the version-1 behaviour)."""
+        for the unstructured model (bias + gain x_ref + N(0, cov) iid per step, the version-1 behaviour). A
+        per-active-set model (``structure["kind"] == "sets"``) gives a :class:`SetSampler` (terms: "set" plus a
+        subset of :data:`SET_TERMS`, default all)."""
+        if (self.structure or {}).get("kind") == "sets" and terms not in ("iid", ()):
+            return SetSampler(self, rng, terms)
         return ErrorSampler(self, rng, terms)
 
 
@@ -187,6 +197,8 @@ def _check_structure(st, n: int):
         return None
     if not isinstance(st, dict):
         raise ValueError("structure must be an object")
+    if st.get("kind") == "sets":
+        return _check_sets(st)
     for k in ("bias", "gain", "board_bias_std", "board_gain_std", "board_corr", "phi", "inactive_bias",
               "inactive_std"):
         v = np.asarray(st[k], float)
@@ -197,6 +209,24 @@ def _check_structure(st, n: int):
         raise ValueError(f"structure.cov must be a finite {n}x{n} matrix")
     if np.any(np.abs(np.asarray(st["phi"], float)) >= 1):
         raise ValueError("structure.phi must be in (-1, 1)")
+    return st
+
+
+def _check_sets(st):
+    """Validate a per-active-set ``structure`` (:func:`fit_set_error_model`); raises ValueError on a bad shape."""
+    sets = st.get("sets")
+    if not isinstance(sets, dict) or not sets:
+        raise ValueError("structure.sets must be a non-empty object")
+    nf = int(st.get("n_features", 0))
+    for k, v in sets.items():
+        for f, shape in (("J", (SET_VARS, SET_VARS + nf + 1)), ("J_std", (SET_VARS, SET_VARS + nf + 1)),
+                         ("res_std", (SET_VARS,))):
+            a = np.asarray(v[f], float)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"structure.sets[{k!r}].{f} must be a finite array of shape {shape}")
+    phi = np.asarray(st["phi"], float)
+    if phi.shape != (SET_VARS,) or np.any(~np.isfinite(phi)) or np.any(np.abs(phi) >= 1):
+        raise ValueError(f"structure.phi must be {SET_VARS} numbers in (-1, 1)")
     return st
 
 
@@ -227,6 +257,8 @@ class ErrorSampler:
 
     def __init__(self, model: ErrorModel, rng: np.random.Generator, terms=None):
         st = model.structure
+        if st is not None and st.get("kind") == "sets":
+            st = None                                   # the per-active-set maps are SetSampler's
         if terms == "iid":
             terms = ()
         if terms is None:
@@ -469,3 +501,262 @@ def fit_flight_error_model(flights, out_range=None, active_tol: float = 1e-6, pr
     rng = None if out_range is None else np.asarray(out_range, float)
     return ErrorModel(bias_all, np.zeros(n), cov_all, ident, int(ok.sum()), float(ok.mean()), rng, None, prov,
                       {}, None, structure)
+
+
+# ------------------------------------------------------------------------------------------------ per active set
+#: Terms of the per-active-set model (:func:`fit_set_error_model`, fitted from boards' DC answers to a QP sequence,
+#: not from closed-loop flights): "set" = the error of all 4 QP variables (mu_qp and delta) is an affine map of the
+#: exact answer, one map per active set of the exact QP (:func:`active_key`); with "board" the map's coefficients
+#: are the board's own (drawn once per flight from their spread over the calibration boards), with "ar1" an
+#: AR(1) residual with each set's residual spread is added, with "adc" the answer is rounded to the board's ADC
+#: readout grid (``structure["adc_step"]``: the board reads every output as a difference of two ADC nets, so its
+#: answers are multiples of lsb / (2 k_j); an error below half a step vanishes, as on the board).
+SET_TERMS = ("set", "board", "adc", "ar1")
+#: Variables of the per-active-set map: mu_qp (3) and delta.
+SET_VARS = 4
+#: Active-set key of a step with no active row and no active bound: the board's answer is exactly 0 there.
+INACTIVE_KEY = "-----"
+#: Key of the pooled map used for an active set the calibration data did not contain.
+POOLED_KEY = "*"
+
+
+def active_key(A, b, lb, ub, x, tol: float = 1e-6) -> str:
+    """Active set of the exact answer x (4,) of the MAV QP (rows A (K+1, 4) x <= b: K CBF rows then the CLF row;
+    bounds lb/ub (4,)) as a 5-character key: "B" if any CBF row is active, "L" if the CLF row is, then per mu_qp
+    output j = 0..2 "u"/"l" at its upper/lower bound, "-" otherwise (e.g. "BL--l"). Activity: within ``tol``
+    * (1 + |rhs|)."""
+    A = np.asarray(A, float)
+    b = np.asarray(b, float)
+    x = np.asarray(x, float)
+    s = A @ x - b
+    sc = tol * (1.0 + np.abs(b))
+    K = A.shape[0] - 1
+    cbf = bool(np.any(s[:K] > -sc[:K])) if K > 0 else False
+    clf = bool(s[K] > -sc[K])
+    box = ""
+    for j in range(3):
+        if np.isfinite(ub[j]) and x[j] >= ub[j] - tol * (1 + abs(ub[j])):
+            box += "u"
+        elif np.isfinite(lb[j]) and x[j] <= lb[j] + tol * (1 + abs(lb[j])):
+            box += "l"
+        else:
+            box += "-"
+    return ("B" if cbf else "-") + ("L" if clf else "-") + box
+
+
+def _set_fit_one(E, X, min_steps):
+    """Least-squares affine map E (M, 4) ~ [X (M, F), 1] @ J.T per board: J (4, F + 1); regressors without spread
+    in this board's steps are left out (coefficient 0); fewer than ``min_steps`` steps: the mean error only."""
+    m = E.shape[0]
+    J = np.zeros((SET_VARS, X.shape[1] + 1))
+    if m == 0:
+        return J
+    if m < min_steps:
+        J[:, -1] = E.mean(axis=0)
+        return J
+    use = [l for l in range(X.shape[1]) if X[:, l].std() > 1e-9 * (1.0 + np.abs(X[:, l]).mean())]
+    D = np.column_stack([X[:, use], np.ones(m)])
+    coef, *_ = np.linalg.lstsq(D, E, rcond=None)          # (len(use) + 1, 4)
+    for i, l in enumerate(use):
+        J[:, l] = coef[i]
+    J[:, -1] = coef[-1]
+    return J
+
+
+def fit_set_error_model(replays, out_range=None, provenance: dict | None = None, min_steps: int = 8,
+                        min_boards: int = 2, adc_step=None) -> ErrorModel:
+    """Per-active-set error model (``structure["sets"]``, terms :data:`SET_TERMS`) from boards' answers to a QP
+    sequence: each replay a dict with ``seed`` (the board), ``err`` (M, 4) = board answer - exact answer of all 4
+    variables (NaN rows = exact QP infeasible), ``x_exact`` (M, 4), optional ``features`` (M, F) (the exact
+    answer's multipliers; NaN read as 0) and ``keys`` (M,) the exact answer's :func:`active_key`
+    (:func:`circuitqp.control.validate.replay_board`). Per active set (key) and board: the affine map
+    e = J [x_exact; features; 1] (J: 4 x (4 + F + 1)) by least squares (:func:`_set_fit_one`); ``sets[key]``: ``J`` (4 x 5, mean over
+    the boards that visited the set), ``J_std`` (their spread, ddof 1), ``res_std`` (4,) the residual spread
+    after each board's own map, ``steps``, ``boards``; a set seen on fewer than ``min_boards`` boards gets no
+    spread. ``phi`` (4,): lag-1 autocorrelation of the residuals over consecutive active steps (clipped to
+    [0, 0.999]). ``adc_step`` (4,): the board's readout grid per variable (units of the variable; the "adc"
+    term), None = no grid. A pooled map over all active steps (key :data:`POOLED_KEY`) serves sets not seen. The top-level
+    bias / cov are the iid fit of the 3 mu_qp errors (the version-1 view of the same data)."""
+    fl = list(replays)
+    if not fl:
+        raise ErrorModelError("fit_set_error_model: no replays to fit")
+    per_key = {}                     # key -> list of (seed, E, X)
+    res_key = {}
+    allE = []
+    nf = None
+    for f in fl:
+        E, X = np.asarray(f["err"], float), _regressors(f)
+        if nf is None:
+            nf = X.shape[1] - SET_VARS
+        elif X.shape[1] - SET_VARS != nf:
+            raise ErrorModelError("fit_set_error_model: replays with different feature counts")
+        keys = np.asarray(f["keys"]).astype(str)
+        if E.shape[1] != SET_VARS or X.shape[0] != E.shape[0] or keys.shape != (E.shape[0],):
+            raise ErrorModelError(f"fit_set_error_model: replay of board {f.get('seed')}: err and x_exact must be "
+                                  f"(M, {SET_VARS}) and keys (M,)")
+        v = np.all(np.isfinite(E), axis=1)
+        allE.append(E[v, :3])
+        for k in np.unique(keys[v]):
+            m = v & (keys == k)
+            per_key.setdefault(str(k), []).append((int(f["seed"]), E[m], X[m]))
+        act = v & (keys != INACTIVE_KEY) & np.any(np.abs(X[:, :SET_VARS]) > 0, axis=1)
+        if act.any():
+            per_key.setdefault(POOLED_KEY, []).append((int(f["seed"]), E[act], X[act]))
+    allE = np.vstack(allE) if allE else np.zeros((0, 3))
+    if allE.shape[0] < 3:
+        raise ErrorModelError(f"fit_set_error_model: {allE.shape[0]} valid steps, need >= 3")
+    sets = {}
+    fits = {}                        # (seed, key) -> J
+    seeds_all = [int(f["seed"]) for f in fl]
+    for k, items in per_key.items():
+        Js, R = [], []
+        for seed, E, X in items:
+            J = _set_fit_one(E, X, min_steps)
+            fits[(seed, k)] = J
+            Js.append(J)
+            R.append(E - np.column_stack([X, np.ones(E.shape[0])]) @ J.T)
+        Js = np.array(Js)
+        R = np.vstack(R)
+        steps = int(R.shape[0])
+        spread = len(Js) >= min_boards
+        mean = Js.mean(axis=0)
+        # each board's deviation from the mean map, by board (zeros for a board that never visited the set): the
+        # per-board draw combines them, so the coefficients keep their correlations within and across sets
+        dev = {str(sd_): ((J - mean) if spread else np.zeros_like(J)).tolist()
+               for (sd_, _, _), J in zip(items, Js)}
+        sets[k] = {"J": mean.tolist(),
+                   "J_std": (Js.std(axis=0, ddof=1) if spread else np.zeros_like(Js[0])).tolist(),
+                   "J_dev": dev, "res_std": np.sqrt(np.mean(R ** 2, axis=0)).tolist(), "steps": steps,
+                   "boards": len(Js)}
+    # AR(1) of the residual (after each board's own map) over consecutive active steps of one replay
+    num = np.zeros(SET_VARS)
+    da = np.zeros(SET_VARS)
+    db = np.zeros(SET_VARS)
+    for f in fl:
+        E, X = np.asarray(f["err"], float), _regressors(f)
+        keys = np.asarray(f["keys"]).astype(str)
+        R = np.full(E.shape, np.nan)
+        for i in range(E.shape[0]):
+            if keys[i] == INACTIVE_KEY or not np.all(np.isfinite(E[i])):
+                continue
+            J = fits.get((int(f["seed"]), str(keys[i])))
+            if J is None:
+                continue
+            sd = np.asarray(sets[str(keys[i])]["res_std"])
+            R[i] = np.where(sd > 0, (E[i] - J @ np.r_[X[i], 1.0]) / np.where(sd > 0, sd, 1.0), np.nan)
+        a_, b_ = R[:-1], R[1:]
+        m = np.isfinite(a_) & np.isfinite(b_)
+        num += np.where(m, a_ * b_, 0).sum(axis=0)
+        da += np.where(m, a_ ** 2, 0).sum(axis=0)
+        db += np.where(m, b_ ** 2, 0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        phi = np.where((da > 0) & (db > 0), num / np.sqrt(da * db), 0.0)
+    phi = np.clip(np.nan_to_num(phi), 0.0, 0.999)
+    if adc_step is not None:
+        adc_step = np.asarray(adc_step, float).reshape(-1)
+        if adc_step.shape != (SET_VARS,) or not np.all(np.isfinite(adc_step)) or np.any(adc_step < 0):
+            raise ErrorModelError(f"fit_set_error_model: adc_step must be {SET_VARS} numbers >= 0")
+    structure = {"kind": "sets", "sets": sets, "phi": phi.tolist(), "n_features": int(nf),
+                 "adc_step": None if adc_step is None else adc_step.tolist(), "dev_boards": [str(s_) for s_ in seeds_all], "vars": ["mu_qp_x", "mu_qp_y", "mu_qp_z", "delta"],
+                 "board_seeds": [int(f["seed"]) for f in fl], "flights": len(fl), "min_steps": int(min_steps),
+                 "terms": "set: per-active-set affine map of the exact answer (4 variables); board: the board's "
+                          "own map drawn once per flight; ar1: AR(1) residual of each set's spread"}
+    n = 3
+    prov = dict(provenance or {})
+    prov.setdefault("source", "boards' answers to the reference QP sequence (circuitqp.control.validate."
+                              "replay_board)")
+    cov_all = np.cov(allE.T, ddof=1).reshape(n, n)
+    rng = None if out_range is None else np.asarray(out_range, float)
+    return ErrorModel(allE.mean(axis=0), np.zeros(n), cov_all, np.zeros(n, bool), int(allE.shape[0]), 1.0, rng,
+                      None, prov, {}, None, structure)
+
+
+def _regressors(f) -> np.ndarray:
+    """[x_exact (M, 4), features (M, F)] of a replay (features: the exact answer's multipliers, optional)."""
+    X = np.asarray(f["x_exact"], float)
+    F = f.get("features")
+    if F is None:
+        return X
+    F = np.nan_to_num(np.asarray(F, float))
+    return np.column_stack([X, F])
+
+
+class SetSampler:
+    """Per-flight error of the per-active-set model (``model.structure["kind"] == "sets"``): ``draw4(x (4,),
+    key)`` -> e (4,) for the exact answer x of this step's QP and its :func:`active_key`:
+
+        e = J_key x_ext + s_key * u,   x_ext = [x; 1]
+
+    J_key = mean_key + sum_b w_b (J_b,key - mean_key) over the calibration boards b (their own maps; a board that
+    never visited the set adds 0), w ~ N(0, I / (B - 1)) drawn once per flight with "board" (every step without):
+    a Gaussian board with the boards' covariance of all coefficients of all sets; u: AR(1) with ``phi`` (iid without "ar1"), unit variance,
+    only with "ar1" (s = 0 without). The inactive set gives exactly 0 (both nets of each output read the same
+    ADC code); an unseen set uses the pooled map."""
+
+    def __init__(self, model: ErrorModel, rng: np.random.Generator, terms=None):
+        st = model.structure or {}
+        if st.get("kind") != "sets":
+            raise ErrorModelError("error-model terms 'set': the model has no per-active-set maps (fit it with "
+                                  "circuitqp.errormodel.fit_set_error_model)")
+        terms = tuple(SET_TERMS if terms is None else terms)
+        bad = [t for t in terms if t not in SET_TERMS]
+        if bad or "set" not in terms:
+            raise ErrorModelError(f"error-model terms {list(terms)}: a per-active-set model takes 'set' plus a "
+                                  f"subset of {SET_TERMS[1:]}")
+        self.model, self.rng, self.terms = model, rng, terms
+        self._boards = list(st.get("dev_boards") or [])
+        nb = len(self._boards)
+        self._sets = {}
+        for k, v in st["sets"].items():
+            D = np.zeros((nb,) + np.asarray(v["J"]).shape)
+            for i, bd in enumerate(self._boards):
+                if bd in (v.get("J_dev") or {}):
+                    D[i] = np.asarray(v["J_dev"][bd], float)
+            self._sets[k] = (np.asarray(v["J"], float), D, np.asarray(v["res_std"], float))
+        self.phi = np.asarray(st["phi"], float) if "ar1" in terms else np.zeros(SET_VARS)
+        self._w = self._weights() if "board" in terms else None
+        step = st.get("adc_step") if "adc" in terms else None
+        self._step = None if step is None else np.asarray(step, float)
+        self._u = rng.standard_normal(SET_VARS)
+
+    def _weights(self):
+        """w (B,) ~ N(0, I / (B - 1)): the board's map = mean + sum_b w_b (J_b - mean), a Gaussian draw with the
+        calibration boards' covariance of all map coefficients (within and across sets)."""
+        nb = len(self._boards)
+        return self.rng.standard_normal(nb) / np.sqrt(max(nb - 1, 1)) if nb else np.zeros(0)
+
+    def _map(self, key):
+        if key not in self._sets:
+            key = POOLED_KEY if POOLED_KEY in self._sets else None
+        if key is None:
+            return None, None
+        J, D, sd = self._sets[key]
+        w = self._w if self._w is not None else self._weights()
+        return (J + np.tensordot(w, D, axes=1)) if w.size else J, sd
+
+    def draw4(self, x, key: str, features=None) -> np.ndarray:
+        """Error (4,) of [mu_qp, delta] for the exact answer x (4,), its active-set ``key`` and ``features`` (F,):
+        the exact answer's multipliers when the model was fitted with them (``structure["n_features"]``)."""
+        x = np.asarray(x, float).reshape(-1)[:SET_VARS]
+        nf = int(self.model.structure.get("n_features", 0))
+        if nf:
+            fe = np.zeros(nf) if features is None else np.nan_to_num(np.asarray(features, float).reshape(-1))
+            if fe.size != nf:
+                raise ErrorModelError(f"per-active-set model: {fe.size} features given, the model has {nf}")
+            x = np.r_[x, fe]
+        z = self.rng.standard_normal(SET_VARS)
+        self._u = self.phi * self._u + np.sqrt(1.0 - self.phi ** 2) * z
+        if key == INACTIVE_KEY:
+            return np.zeros(SET_VARS)
+        J, sd = self._map(key)
+        if J is None:
+            return np.zeros(SET_VARS)
+        e = J @ np.r_[x, 1.0]
+        if "ar1" in self.terms:
+            e = e + sd * self._u
+        if self._step is not None:
+            x4 = x[:SET_VARS]
+            q = np.where(self._step > 0, np.round((x4 + e) / np.where(self._step > 0, self._step, 1.0)) * self._step,
+                         x4 + e)
+            e = q - x4
+        return e

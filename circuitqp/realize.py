@@ -17,7 +17,7 @@ previous to a new value at t = 0 (a DAC update), with a short linear ramp.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -53,7 +53,7 @@ def net_class(nl: Netlist, net: str) -> str:
 def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_port: str = "ocs",
             nic_ratio: float = 0.1, nic_r2: float = 10e3, nic_comp: "float | str | AutoComp" = 0.0,
             nic_margin: float = 0.0,
-            diodes: str = "keep", superdiode_gm: float = 1e-4,
+            diodes: str = "keep", superdiode_gm: float = 1e-2,
             rails: tuple | None = None, slew: bool = True, parasitics: "Parasitics | None" = None,
             nic_min_headroom: float = 0.05, nic_exact: bool = True, nic_margin_tol: float = 1e-4,
             nic_comp_excess: float | None = None, nic_comp_floor: float | None = None) -> Netlist:
@@ -62,7 +62,9 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
     part: OpAmpModel or a name in PARTS; nic_port: "ocs" (port at the inverting input, open-circuit stable) or
     "scs"; nic_ratio = R1/R2 (a negative resistor's ``meta["nic_ratio"]`` overrides it for that NIC)
     and nic_r2 (ohm) set the NIC's feedback divider; diodes: "keep" (near-ideal diodes)
-    or "superdiode"; rails (V+, V-) override the part's supply; slew=False drops the slew-rate limiter;
+    or "superdiode"; superdiode_gm (S): the superdiode pass transconductor (its current is at most superdiode_gm
+    times the op-amp's output swing: 1e-2 S carries ~25 mA at 2.5 V, the array's largest row currents; 1e-4 S
+    current-limited a 4.7 mA row); rails (V+, V-) override the part's supply; slew=False drops the slew-rate limiter;
     nic_margin: each NIC realizes (1 - nic_margin) of its negative conductance (robustness against resistor
     tolerances at the price of a realization error); a float for every NIC or a dict with row indices and/or
     the keys "ground" (NICs referenced to ground: the array's mirror/equality rows) and "source" (NICs referenced
@@ -91,10 +93,16 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
     conductance, r = R1/R2, w_T the op-amp's unity-gain frequency), so with (R1/R2) C_Z > C_port the NIC is stable
     and settles at about s = -h g / (excess C_port), independent of a rheostat Z's setting (C across R2 instead
     gives s = -h / (R2 C - C_port / g): sized for the smallest g, slow for the others);
-    ``meta["realization"]["nic_comp_z"]`` = {row: C_Z}."""
+    ``meta["realization"]["nic_comp_z"]`` = {row: C_Z}.
+
+    The op-amp netlist's ``meta["op_hint"]`` = {diode name: 1} lists the diodes conducting at the ideal array's
+    DC operating point (computed here anyway for the rail check and the margins); ``circuitqp.sim.op`` starts
+    the operating point of a large realized circuit (more than 400 PL devices) from those states (the
+    macro-models' own diodes off) instead of a cold start, which did not finish at 10,000 variables."""
     if realization not in ("ideal", "opamp"):
         raise InputError(f"realization {realization!r}: use 'ideal' or 'opamp'")
     volts = False                     # the ideal array's DC voltages, computed once when needed
+    on_diodes = None                  # names of the diodes conducting at that DC point
     if not (isinstance(nic_margin_tol, (int, float)) and np.isfinite(nic_margin_tol) and nic_margin_tol > 0):
         raise InputError(f"nic_margin_tol = {nic_margin_tol!r}: must be a positive finite number")
     if isinstance(nic_margin, str):
@@ -103,7 +111,7 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
         # the headroom condition g > G_ext is that of the port at the inverting input
         margin_info = {}
         if realization == "opamp" and nic_port == "ocs":
-            volts = _dc_voltages(netlist)
+            volts, on_diodes = _dc_point(netlist)
             nic_margin, margin_info = accurate_margins(netlist, auto_margins(netlist, nic_min_headroom),
                                                        nic_margin_tol, volts=volts)
         else:
@@ -146,7 +154,7 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
             raise InputError(f"nic_comp_floor = {nic_comp_floor!r} F: must be a finite capacitance >= 0")
     elif not (isinstance(nic_comp, (int, float)) and np.isfinite(nic_comp) and nic_comp >= 0):
         raise InputError(f"nic_comp = {nic_comp!r}: must be a capacitance >= 0 F or 'auto'")
-    out = copy_netlist(netlist)
+    out = copy_netlist(netlist) if realization != "opamp" else None
     if realization == "opamp":
         model = opamp_model(part)
         if rails is not None:
@@ -159,7 +167,7 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
                       meta=base.meta)
         mb = MacroBuilder(out, model)
         if nic_exact and volts is False:
-            volts = _dc_voltages(netlist)
+            volts, on_diodes = _dc_point(netlist)
         elif not nic_exact:
             volts = None
         lowered, unfit, nics = {}, [], {}
@@ -211,9 +219,14 @@ def realize(netlist: Netlist, realization: str = "ideal", part="OPA2365", nic_po
     else:
         out.meta["realization"] = {"type": "ideal"}
     if parasitics is not None:
-        out = add_parasitics(out, parasitics)
+        # ``out`` is this function's own netlist (its components copies of the input's): no second copy
+        out = _add_parasitics(out, parasitics)
     if realization == "opamp" and auto_comp:
         _add_z_compensation(out, base, nics, nic_comp_excess, nic_comp_floor)
+    if realization == "opamp" and on_diodes is not None:
+        # the ideal array's diode states: the operating point of the op-amp array starts there
+        # (circuitqp.sim.op.operating_point reads meta["op_hint"]; the macro-models' own diodes start off)
+        out.meta["op_hint"] = {name: 1 for name in on_diodes if name in out}
     return out
 
 
@@ -239,16 +252,42 @@ def port_capacitance(nl: Netlist, port: str, through: tuple = ()) -> float:
     """Capacitance (F) at net ``port`` of ``nl``: every capacitor with a terminal on ``port`` or on one of the nets
     ``through`` (nets a conducting switch joins to it, e.g. the row net behind a row diode), counted in full
     whatever its other terminal (a coupling capacitor to a quiet net is a capacitor to AC ground). Elements of
-    role "nic" (the NICs' own compensation) are not counted."""
-    nets = {port, *through} - {GROUND}
-    tot = 0.0
-    for c in nl.components:
+    role "nic" (the NICs' own compensation) are not counted. Many ports: :func:`port_capacitances`."""
+    return port_capacitances(nl, [(port, through)])[0]
+
+
+def _capacitor_index(nl: Netlist) -> dict:
+    """{net: [(position in nl.components, value F, other terminal)]} of the capacitors that ``port_capacitance``
+    counts (role not "nic"), one entry per terminal (a capacitor between two nets is listed under both)."""
+    idx = {}
+    for k, c in enumerate(nl.components):
         if c.kind != "C" or c.role == "nic":
             continue
         a, b = c.nodes[0], c.nodes[1]
-        if (a in nets) != (b in nets):
-            tot += float(c.value)
-    return tot
+        idx.setdefault(a, []).append((k, float(c.value), b))
+        if b != a:
+            idx.setdefault(b, []).append((k, float(c.value), a))
+    return idx
+
+
+def port_capacitances(nl: Netlist, ports) -> list:
+    """[``port_capacitance(nl, port, through)``] (F) for each ``(port, through)`` of ``ports``, from one index of
+    the capacitors by net: O(components + capacitors at the ports), not O(ports x components). The sums are
+    taken in netlist order, as the one-port scan does (same floating-point result)."""
+    idx = _capacitor_index(nl)
+    res = []
+    for port, through in ports:
+        nets = {port, *through} - {GROUND}
+        hits = {}
+        for n in nets:
+            for k, v, other in idx.get(n, ()):
+                if other not in nets:
+                    hits[k] = v
+        tot = 0.0
+        for k in sorted(hits):
+            tot += hits[k]
+        res.append(tot)
+    return res
 
 
 def _add_z_compensation(out: Netlist, base: Netlist, nics: dict, excess: float, floor: float) -> None:
@@ -260,8 +299,9 @@ def _add_z_compensation(out: Netlist, base: Netlist, nics: dict, excess: float, 
             partner.setdefault(a, []).append(k)
             partner.setdefault(k, []).append(a)
     sizes = {}
-    for row, (port, o, ratio) in nics.items():
-        cp = port_capacitance(out, port, tuple(partner.get(port, ())))
+    items = list(nics.items())
+    caps = port_capacitances(out, [(port, tuple(partner.get(port, ()))) for _, (port, _o, _r) in items])
+    for (row, (port, o, ratio)), cp in zip(items, caps):
         cz = (1.0 + excess) * max(cp, floor) / ratio
         sizes[row] = cz
         out.add(Component("C", f"CN{row}_Z", (port, o), cz, role="nic",
@@ -289,7 +329,7 @@ def nic_headroom(netlist: Netlist) -> dict:
     import scipy.sparse.linalg as spla
     from circuitqp.sim.mna import Circuit
     from circuitqp.sim.op import operating_point
-    nl = copy_netlist(netlist)
+    nl = netlist                    # read only: Circuit and the operating point do not change the netlist
     ckt = Circuit(nl)
     operating_point(ckt)
     try:
@@ -297,23 +337,51 @@ def nic_headroom(netlist: Netlist) -> dict:
     except RuntimeError:
         raise NetlistError("nic_headroom: the DC matrix of the netlist is singular") from None
     idx = {n: i for i, n in enumerate(ckt.names[:ckt.n_nets])}
-    out = {}
+    keys, ia, ib, gs = [], [], [], []
     for c in nl.components:
         if c.role != "negres" or c.kind != "G":
             continue
         a, b = c.nodes[0], c.nodes[1]
-        e = np.zeros(ckt.N)
-        if a != GROUND:
-            e[idx[a]] = 1.0
-        if b != GROUND:
-            e[idx[b]] -= 1.0
-        g = -c.value
-        z = float(e @ lu.solve(e))          # driving-point resistance with this negative resistor in place
+        keys.append(c.meta.get("row", c.name))
+        ia.append(idx[a] if a != GROUND else -1)
+        ib.append(idx[b] if b != GROUND else -1)
+        gs.append(-c.value)
+    ia, ib, gs = np.array(ia, np.int64), np.array(ib, np.int64), np.array(gs, float)
+    # driving-point resistances z = e' G^-1 e (e = e_a - e_b) with these negative resistors in place: one LU,
+    # the right-hand sides solved in blocks of 64 columns (one multi-column SuperLU solve per block: 0.4 ms per
+    # column against 1.1 ms for one-column solves at 1,000 variables; single-threaded BLAS, which the blocked
+    # triangular solves call: threaded it was 25x slower on the loaded machine)
+    from circuitqp.sim.transient import blas_threads
+    blk = max(1, min(64, (1 << 24) // max(ckt.N, 1)))
+    with blas_threads(1):
+        z = _driving_point(lu, ckt.N, ia, ib, blk)
+    out = {}
+    for k, key in enumerate(keys):
+        g = gs[k]
+        zk = float(z[k])
         # without it (Sherman-Morrison: G + g e e^T): R_ext = z / (1 + g z)
-        den = 1.0 + g * z
-        g_ext = den / z if z != 0 else np.inf
-        out[c.meta.get("row", c.name)] = float(1.0 - g_ext / g)
+        den = 1.0 + g * zk
+        g_ext = den / zk if zk != 0 else np.inf
+        out[key] = float(1.0 - g_ext / g)
     return out
+
+
+def _driving_point(lu, n: int, ia: np.ndarray, ib: np.ndarray, blk: int) -> np.ndarray:
+    """z_k = e_k' M^-1 e_k for e_k = unit(ia[k]) - unit(ib[k]) (index -1: ground), M = the LU's matrix (n, n),
+    in blocks of ``blk`` right-hand sides."""
+    z = np.empty(ia.size)
+    for s0 in range(0, ia.size, blk):
+        s1 = min(s0 + blk, ia.size)
+        cols = np.arange(s1 - s0)
+        E = np.zeros((n, s1 - s0))
+        ma, mb = ia[s0:s1] >= 0, ib[s0:s1] >= 0
+        E[ia[s0:s1][ma], cols[ma]] = 1.0
+        E[ib[s0:s1][mb], cols[mb]] -= 1.0
+        X = lu.solve(E)
+        za = np.where(ma, X[np.where(ma, ia[s0:s1], 0), cols], 0.0)
+        zb = np.where(mb, X[np.where(mb, ib[s0:s1], 0), cols], 0.0)
+        z[s0:s1] = za - zb
+    return z
 
 
 def auto_margins(netlist: Netlist, min_headroom: float = 0.05) -> dict:
@@ -408,27 +476,36 @@ def _raise_unfit(unfit, model):
 
 def _dc_voltages(netlist: Netlist):
     """{net: V} of the ideal array's DC operating point, None when it cannot be computed."""
+    return _dc_point(netlist)[0]
+
+
+def _dc_point(netlist: Netlist):
+    """({net: V}, [names of the conducting piecewise-linear devices]) of the DC operating point of ``netlist``;
+    (None, None) when it cannot be computed."""
     from circuitqp.sim.mna import Circuit
     from circuitqp.sim.op import operating_point
     from circuitqp.errors import CircuitQPError
     try:
-        ckt = Circuit(netlist.copy())
+        ckt = Circuit(netlist)         # read only (no copy: 1.8 s per copy at 1,000 variables)
         x = operating_point(ckt)
     except (CircuitQPError, ValueError, RuntimeError, np.linalg.LinAlgError):
-        return None
+        return None, None
     out = {ckt.names[i]: float(x[i]) for i in range(ckt.n_nets)}
     out[GROUND] = 0.0
-    return out
+    return out, [d.name for d in ckt.pl if int(d.state) == 1]
 
 
 def _dc_readout(netlist: Netlist, scale: dict | None = None, volts=None):
     """Readout (or all net voltages) of the DC point of ``netlist`` with negative resistors of the rows in
     ``scale`` multiplied by (1 - scale[row]); None when the DC fails. ``volts``: that DC point, if known."""
-    nl = netlist.copy()
+    nl = netlist
     if scale:
-        for c in nl.components:
-            if c.role == "negres" and c.kind == "G" and c.meta.get("row") in scale:
-                c.value = c.value * (1.0 - scale[c.meta.get("row")])
+        # a netlist sharing every component but the rescaled negative resistors (copies); the input is unchanged
+        comps = [replace(c, value=c.value * (1.0 - scale[c.meta.get("row")]))
+                 if c.role == "negres" and c.kind == "G" and c.meta.get("row") in scale else c
+                 for c in netlist.components]
+        nl = Netlist(title=netlist.title, components=comps, models=netlist.models, analyses=netlist.analyses,
+                     options=netlist.options, readout=netlist.readout, meta=netlist.meta)
     v = volts if (volts and not scale) else _dc_voltages(nl)
     if v is None:
         return None
@@ -525,7 +602,11 @@ class Parasitics:
 
 def add_parasitics(netlist: Netlist, par: Parasitics) -> Netlist:
     """New netlist with the parasitic capacitors and aggressors of ``par`` (role "parasitic"/"aggressor")."""
-    nl = copy_netlist(netlist)
+    return _add_parasitics(copy_netlist(netlist), par)
+
+
+def _add_parasitics(nl: Netlist, par: Parasitics) -> Netlist:
+    """``add_parasitics`` in place on ``nl`` (returned)."""
     nets = set(nl.nodes())
     per = {"variable": par.c_variable, "row": par.c_row, "source": par.c_source, "nic": par.c_nic}
     k = 0

@@ -23,13 +23,21 @@ conductances never change between rounds (checked every round, ``RefineRound.con
 each round is an inexact proximal-point step from x_k (the linear term uses the true H, the circuit H + rho I).
 Theory and measured rates: docs/refinement.md.
 
-Krylov combination (default ``accelerate="anderson"``): on one diode state the board is a fixed linear map M, so
+Krylov combination (``accelerate="auto"``, default: "krylov" for a positive definite H on the ideal/native engines,
+"anderson" for a singular H's proximal rounds and for ngspice). Anderson:
+on one diode state the board is a fixed linear map M, so
 the MCU keeps the pairs (u_j, z_j = M F(u_j)) of the rounds (round 0 = the pair (0, u_0)) and takes
 ``u_{k+1} = sum_j alpha_j (u_j + z_j)`` with alpha minimizing |W sum alpha_j z_j| (sum alpha_j = 1): Anderson
 type II = GMRES on M K, exact after |S| + 1 board answers because the board's error has rank <= |S| (only the
 working set's row inputs pass through the analog part). Reusable per-round primitive for any linear(ized) QP
 backend: ``_anderson(hist, n, weights, extra) -> (u_next, z_predicted)`` with ``hist`` = [(u_j (N,), z_j (N,))]
 (first n entries primal, rest multipliers weighted by ``weights``), ``extra`` = known (du, dz) pairs.
+"krylov" (flexible GMRES on the exact residual, :func:`_krylov`): the candidates are the points p_j = u_j + z_j the
+rounds reached; each one's exact residual is computed digitally (stationarity shift x0 = -H_c^-1 g and the working
+set's row residual b'_S after it) and mapped to an error estimate through the board's map as measured (exact on the
+span of the residuals the board answered, diagonal Schur elsewhere); the next iterate is the affine combination with
+the smallest estimated error plus that estimate (one digital step). Digital work per round: 2 H_c LU back-solves
+per new pair (4 with the Jacobi images), a least-squares with |S| rows and <= window + 2 columns per candidate.
 
 Speed: the ideal engine assembles the board's DC port system once (:meth:`FixedCircuit._port_system`) and solves
 every round with one cached LU per diode state, pivoting from the last state on the same matrix when it changes
@@ -463,7 +471,8 @@ class RefineResult:
     """Result of :func:`refine`: final x (n,), ``rounds`` (list of RefineRound, round 0 first), ``rho`` (the
     proximal weight realized, 0 for positive definite H), ``rho_rule`` (how it was chosen), ``analog_time_s``
     (sum of the modelled round times, s), ``engine``, ``board`` (variation specs), ``reference`` info,
-    ``stopped``: why the rounds ended early ("" when all ran; e.g. a round found no operating point)."""
+    ``stopped``: why the rounds ended early ("" when all ran; e.g. a round found no operating point),
+    ``accelerate``: the combiner the rounds used ("krylov", "anderson" or "none"; "auto" resolved)."""
 
     x: np.ndarray
     rounds: list
@@ -475,6 +484,7 @@ class RefineResult:
     reference: dict
     design_summary: dict = field(default_factory=dict)
     stopped: str = ""
+    accelerate: str = ""
 
     @property
     def multipliers(self) -> dict:
@@ -484,6 +494,7 @@ class RefineResult:
         return {"x": [float(v) for v in self.x], "rho": self.rho, "rho_rule": self.rho_rule,
                 "analog_time_s": self.analog_time_s, "engine": self.engine, "board": self.board,
                 "reference": self.reference, "design": self.design_summary, "stopped": self.stopped,
+                "accelerate": self.accelerate,
                 "rounds": [r.as_dict() for r in self.rounds]}
 
 
@@ -543,8 +554,43 @@ def _anderson(hist: list, n: int, lam_weight: float | None, extra=()) -> tuple:
     return out, zp
 
 
+def _krylov(points: list, resids: list, corrections: list) -> tuple:
+    """Flexible-GMRES step on the EXACT residual (digital): the candidates are the points p_j = u_j + z_j the
+    rounds reached (u_j the start, z_j the board's correction; any inner solver, even one that changes between
+    rounds; shapes (N,)), ``resids`` a vector R(p_j) per point, affine in p and computed exactly (the exact
+    residual, or as in :func:`refine` the error estimated from it through the board's measured map), and the next
+    iterate is the affine combination sum_j alpha_j p_j (sum alpha_j = 1) whose sum_j alpha_j R(p_j) =
+    R(sum alpha_j p_j) is smallest in the 2-norm. Unlike the Anderson step (:func:`_anderson`, which minimizes the board's
+    predicted correction BEFORE the step), this minimizes the residual AFTER it, so the board's error operator E
+    is inside the minimized polynomial (one Krylov degree more per round for a fixed board). Returns (u_next,
+    z_pred = sum_j alpha_j z_j, the combined correction, for the next round's scale)."""
+    p_last, r_last, z_last = points[-1], resids[-1], corrections[-1]
+    if len(points) == 1:
+        return p_last.copy(), z_last.copy()
+    D = np.stack([rj - r_last for rj in resids[:-1]], axis=1)
+    gam, *_ = np.linalg.lstsq(D, -r_last, rcond=1e-12)
+    out, zp = p_last.copy(), z_last.copy()
+    for g_j, pj, zj in zip(gam, points[:-1], corrections[:-1]):
+        out += g_j * (pj - p_last)
+        zp += g_j * (zj - z_last)
+    return out, zp
+
+
 def _rel(x, ref) -> float:
     return float(np.abs(x - ref).max(initial=0.0) / max(1.0, float(np.abs(ref).max(initial=0.0))))
+
+
+# RangeErrors of synthesis that a larger rho cannot remove: a constraint row's own coefficient span (rows do not
+# contain rho), a rank-deficient A_eq, and the rail range of the solution (rho changes it only through x0)
+_RHO_CANNOT_FIX = ("coefficients span a dynamic range", "looks rank deficient", "the solution spans only")
+
+
+def _rho_can_fix(exc: Exception) -> bool:
+    """True when a synthesis RangeError is about the Hessian's realization (shaping resistors, dominance), which a
+    larger proximal weight rho can fix; False for row spans, rank deficiency and the rail range (each re-synthesis
+    of a few hundred variables costs seconds, and the x10 ladder used to try all seven)."""
+    msg = str(exc)
+    return not any(t in msg for t in _RHO_CANNOT_FIX)
 
 
 
@@ -566,6 +612,112 @@ def column_scaling(qp: QP, iters: int = 8) -> np.ndarray:
     return 2.0 ** np.round(np.log2(d))
 
 
+def max_row_span(qp: QP) -> float:
+    """Largest coefficient span sum_k |a_ik| / min_k |a_ik| over the rows of [A_ineq; A_eq] (what the array's row
+    scaling must fit into R_max / R_min; 1 for a QP without rows)."""
+    M = sp.vstack([qp.A_ineq, qp.A_eq]).tocsr()
+    M.data = np.abs(M.data)
+    M.eliminate_zeros()
+    out = 1.0
+    for i in range(M.shape[0]):
+        row = M.data[M.indptr[i]:M.indptr[i + 1]]
+        if row.size:
+            out = max(out, float(row.sum() / row.min()))
+    return out
+
+
+def span_scaling(qp: QP, weight_h: float = 0.1, weight_d: float = 1e-3, max_log: float = 30.0) -> np.ndarray:
+    """Variable scaling d (n,) for x = d * y that minimizes the widest row span of the constraint matrix (one LP in
+    y = ln d, HiGHS): min t_A + ``weight_h`` t_H + ``weight_d`` sum |y_k| s.t. for every row i with two or more
+    nonzeros u_i - w_i <= t_A, w_i <= ln|a_ik| + y_k <= u_i, and the same over all nonzeros of H with y_j + y_k
+    (t_H, the Hessian's own span). :func:`column_scaling`'s geometric means balance the columns but not the worst
+    row, which is what RowScaling refuses (e.g. PRIMALC2's row 5 stays at 1.17e5 > 1e5 after it); rows are not
+    touched, so row multipliers are unchanged. |y_k| <= ``max_log``."""
+    from scipy.optimize import linprog
+    n = qp.n
+    M = sp.vstack([qp.A_ineq, qp.A_eq]).tocsr()
+    M.data = np.abs(M.data)
+    M.eliminate_zeros()
+    rows = [i for i in range(M.shape[0]) if M.indptr[i + 1] - M.indptr[i] >= 2]
+    Hc = sp.coo_matrix(qp.H)
+    keep = Hc.data != 0
+    hr, hc, hv = Hc.row[keep], Hc.col[keep], np.log(np.abs(Hc.data[keep]))
+    mr = len(rows)
+    # variables: p (n), q (n) (y = p - q), u (mr), w (mr), t_A, uH, wH, t_H
+    nv = 2 * n + 2 * mr + 4
+    iu, iw, itA, iuH, iwH, itH = 2 * n, 2 * n + mr, 2 * n + 2 * mr, 2 * n + 2 * mr + 1, 2 * n + 2 * mr + 2, \
+        2 * n + 2 * mr + 3
+    R, C, V, b = [], [], [], []
+    r = 0
+    for a, i in enumerate(rows):
+        cols = M.indices[M.indptr[i]:M.indptr[i + 1]]
+        logs = np.log(M.data[M.indptr[i]:M.indptr[i + 1]])
+        for k, c in zip(cols, logs):
+            # y_k - u_i <= -c ;  -y_k + w_i <= c
+            R += [r, r, r]; C += [k, n + k, iu + a]; V += [1.0, -1.0, -1.0]; b.append(-c); r += 1
+            R += [r, r, r]; C += [k, n + k, iw + a]; V += [-1.0, 1.0, 1.0]; b.append(c); r += 1
+        R += [r, r, r]; C += [iu + a, iw + a, itA]; V += [1.0, -1.0, -1.0]; b.append(0.0); r += 1
+    for j, k, c in zip(hr, hc, hv):
+        ys = [(j, 1.0), (k, 1.0)] if j != k else [(j, 2.0)]
+        for sgn, tgt, rhs in ((1.0, iuH, -c), (-1.0, iwH, c)):
+            for v_, coef in ys:
+                R += [r, r]; C += [v_, n + v_]; V += [sgn * coef, -sgn * coef]
+            R.append(r); C.append(tgt); V.append(-sgn); b.append(rhs); r += 1
+    if hv.size:
+        R += [r, r, r]; C += [iuH, iwH, itH]; V += [1.0, -1.0, -1.0]; b.append(0.0); r += 1
+    cost = np.zeros(nv)
+    cost[:2 * n] = weight_d
+    cost[itA] = 1.0
+    cost[itH] = weight_h
+    bounds = [(0, max_log)] * (2 * n) + [(None, None)] * (2 * mr) + [(0, None), (None, None), (None, None), (0, None)]
+    if r == 0:
+        return np.ones(n)
+    A_ub = sp.csr_matrix((V, (R, C)), shape=(r, nv))
+    sol = linprog(cost, A_ub=A_ub, b_ub=np.array(b), bounds=bounds, method="highs")
+    if sol.status != 0:
+        return np.ones(n)
+    y = sol.x[:n] - sol.x[n:2 * n]
+    return np.exp(y)
+
+
+def _synthesize_proximal(qp: QP, rho0: float, hessian: str, config) -> tuple:
+    """Synthesize H + rho I for the smallest rho = rho0 * 10^(j/2), j = 0..12, that the array realizes:
+    (design, rho, note for the rule text). The proximal rate on a direction of curvature h is rho / (h + rho), so
+    every half decade matters (QBEACONF: rho 1 -> 0.32 turns 0.92 into ~0.8 per round). A RangeError rho cannot
+    fix (:func:`_rho_can_fix`) is raised at once; a board without an operating point at one rho (Lemke's ray on an
+    ill-conditioned array) tries the next one, at most twice in a row."""
+    import dataclasses
+
+    from circuitqp.synth import synthesize
+    rho_v, rays, extra = float(rho0), 0, ""
+    for j in range(13):
+        rho_v = float(rho0) * 10.0 ** (j / 2)
+        try:
+            try:
+                design = synthesize(qp, hessian=hessian, config=config, regularize=rho_v)
+            except RangeError as exc:
+                if "the solution spans only" not in str(exc) or not config.min_signal:
+                    raise
+                # round 0 only: a row whose multiplier dwarfs the solution takes the rail range; the rounds carry
+                # the multipliers digitally (lam_k) and rescale every correction to the full range (sigma), so the
+                # one-shot signal check is waived for the design (stated in the rule)
+                design = synthesize(qp, hessian=hessian, config=dataclasses.replace(config, min_signal=0.0),
+                                    regularize=rho_v)
+                extra = (f"; round 0 below the {config.min_signal:g} V minimum signal ({str(exc)[:90]}...), "
+                         f"waived: the rounds are rescaled to the full range")
+            break
+        except RangeError as exc:
+            if j == 12 or not _rho_can_fix(exc):
+                raise
+            rays = 0
+        except InfeasibleError:
+            rays += 1
+            if j == 12 or rays > 2:
+                raise
+    note = f"; x10^({j}/2) = {rho_v:.4g}: the smallest of that ladder the array realizes" if j else ""
+    return design, rho_v, note + extra
+
+
 def _scaled_qp(qp: QP, d: np.ndarray) -> QP:
     D = sp.diags(d)
     return qp.replace(H=(D @ qp.H @ D).tocsr(), f=d * qp.f, A_ineq=(qp.A_ineq @ D).tocsr(),
@@ -577,7 +729,7 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
            config=None, hessian: str = "exact", timeout: float = 60.0, dac_bits: int | None = None,
            adc_bits: int | None = None, eps_prior: float = 0.02, margin: float = 10.0, stop_kkt: float = 1e-13,
            max_retries: int = 4, design=None, dual_step: bool = True, guard: float | None = None,
-           stop_when=None, accelerate: str = "anderson", window: int = 50, drop_negative: bool = True,
+           stop_when=None, accelerate: str = "auto", window: int = 50, drop_negative: bool = True,
            lam_weight: float | None = None, scale_variables: str = "auto",
            reject_growth: float = 10.0) -> RefineResult:
     """Solve ``qp`` on a fixed analog array with ``rounds`` refinement rounds after the one-shot round 0.
@@ -595,10 +747,13 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
     (docs/refinement.md); ``drop_negative``: a round whose signed multipliers on its working set are negative
     re-solves without those rows (held off at the rail); ``dual_step``: a fallback round's dual Newton step for
     rows pulled off; ``guard`` (V): smallest reverse voltage of a non-conducting row (default 1e-4 for ngspice,
-    else 0). ``accelerate``: "anderson" (default) combines the stored rounds of one diode state by a tiny
-    least-squares (Anderson type II = GMRES on the board's fixed linear map, :func:`_anderson`; ``window`` pairs,
-    multiplier part weighted by ``lam_weight`` (default |H_c^-1 A_i'|)), "none" = the stationary correction
-    x + d / sigma. ``scale_variables``: "auto" re-synthesizes with the variable scaling of :func:`column_scaling`
+    else 0). ``accelerate``: "auto" (default) = "krylov" for a positive definite H (rho = 0 or the realizability ladder's)
+    on the ideal or native engine, else "anderson"; "krylov" combines the points the
+    rounds of one diode state reached by their exact residuals (digital; :func:`_krylov`: flexible GMRES, the error
+    of each point estimated through the board's measured map, plus that estimate as one digital step); "anderson"
+    combines the stored rounds by a tiny least-squares on the board's predicted corrections (Anderson type II =
+    GMRES on the board's fixed linear map, :func:`_anderson`; ``window`` pairs, multiplier part weighted by
+    ``lam_weight`` (default |H_c^-1 A_i'|)); "none" = the stationary correction x + d / sigma. ``scale_variables``: "auto" re-synthesizes with the variable scaling of :func:`column_scaling`
     (x = d * y; the QP's objective and rows are unchanged, bounds scaled) when the unscaled array is out of the
     resistor range, "always", or "none"; the rounds are reported for the original x. ``reject_growth``: a round
     whose KKT figure exceeds max(reject_growth x the previous one, 1e-9) is not taken (mode "rejected", iterate
@@ -614,8 +769,8 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
               reject_growth=reject_growth)
     if scale_variables not in ("auto", "always", "none"):
         raise RefineError(f"scale_variables {scale_variables!r}: use 'auto', 'always' or 'none'")
-    if accelerate not in ("anderson", "none"):
-        raise RefineError(f"accelerate {accelerate!r}: use 'anderson' or 'none'")
+    if accelerate not in ("auto", "anderson", "krylov", "none"):
+        raise RefineError(f"accelerate {accelerate!r}: use 'auto', 'krylov', 'anderson' or 'none'")
     if not (isinstance(reject_growth, (int, float)) and (reject_growth == 0 or reject_growth >= 1)):
         raise RefineError(f"reject_growth {reject_growth!r}: must be 0 (off) or a factor >= 1")
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
@@ -629,12 +784,26 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
             why = str(exc)
     else:
         why = "asked for"
-    d = column_scaling(qp)
+    d, how = _variable_scaling(qp, config)
     res = _refine(_scaled_qp(qp, d), **kw)
-    return _unscale(qp, res, d, reference, why)
+    return _unscale(qp, res, d, reference, why, how)
 
 
-def _unscale(qp: QP, res: RefineResult, d: np.ndarray, reference, why: str) -> RefineResult:
+def _variable_scaling(qp: QP, config=None) -> tuple:
+    """(d (n,), name): :func:`column_scaling`, or :func:`span_scaling` when the column scaling still leaves a row
+    span wider than the resistor range R_max / R_min allows (the row RowScaling would refuse)."""
+    r_min, r_max = (config.r_min, config.r_max) if config is not None else (100.0, 10e6)
+    d = column_scaling(qp)
+    if max_row_span(_scaled_qp(qp, d)) <= r_max / r_min:
+        return d, "column_scaling"
+    d2 = span_scaling(qp)
+    if max_row_span(_scaled_qp(qp, d2)) < max_row_span(_scaled_qp(qp, d)):
+        return d2, "span_scaling"
+    return d, "column_scaling"
+
+
+def _unscale(qp: QP, res: RefineResult, d: np.ndarray, reference, why: str,
+             how: str = "column_scaling") -> RefineResult:
     """Map a run on the scaled QP (x = d * y) back to ``qp``: x, bound multipliers (/ d), certificates, errors."""
     from circuitqp.certificate import certify
     ref = None
@@ -656,7 +825,7 @@ def _unscale(qp: QP, res: RefineResult, d: np.ndarray, reference, why: str) -> R
             rr.obj_error = float(abs(qp.objective(rr.x) - ref.objective) / max(1.0, abs(ref.objective)))
     res.x = res.rounds[-1].x.copy()
     res.rho_rule = (f"variables scaled x = d * y (d in [{d.min():.3g}, {d.max():.3g}], circuitqp.refine."
-                    f"column_scaling) because the unscaled array failed: {why[:120]}; " + res.rho_rule)
+                    f"{how}) because the unscaled array failed: {why[:120]}; " + res.rho_rule)
     if ref is not None:
         res.reference = {"solver": ref.solver, "objective": float(ref.objective)}
     return res
@@ -693,21 +862,41 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
     seed = 0 if board_seed is None else int(board_seed)
     # ---- the circuit, built once ------------------------------------------------------------------------------
     rule = "H positive definite: no proximal term"
+    h_pd = False                   # H itself positive definite (checked): rho is 0 or only makes it realizable
     if design is None:
         design = None
         if rho is None:
             try:
                 qp.check_convex()
                 rho_v = 0.0
+                h_pd = True
                 try:
                     design = synthesize(qp, hessian=hessian, config=config)
                 except RangeError as exc:
                     # positive definite but not realizable (e.g. the dense change of variables of a non-dominant
-                    # H): the proximal term makes H + rho I diagonally dominant instead
+                    # H): first the smallest proximal weight of the ladder rho_r * 10^(j/2) below the dominance
+                    # rule that the array realizes (a small rho often moves a row just inside the range: on the
+                    # random QPs rho = 1e-3..1e-2 max|H_ij| instead of ~1.3, proximal rate rho/(h + rho) ~ 1e-2),
+                    # then the dominance rule (H + rho I diagonally dominant: no dense change of variables)
                     rho_v, rule = choose_rho(qp, config.r_min, config.r_max, force=True)
                     if rho_v <= 0:
                         raise
                     rule = f"H positive definite but not realizable ({str(exc)[:80]}...): " + rule
+                    rho_r = 100.0 * (config.r_min / config.r_max) * float(abs(qp.H).max())
+                    for j in range(12):
+                        rho_j = rho_r * 10.0 ** (j / 2)
+                        if rho_j >= rho_v:
+                            break
+                        try:
+                            design = synthesize(qp, hessian=hessian, config=config, regularize=rho_j)
+                        except RangeError:
+                            continue
+                        rule = (f"H positive definite but not realizable ({str(exc)[:80]}...): rho = "
+                                f"100 * (R_min/R_max) * max|H_ij| * 10^({j}/2) = {rho_j:.4g}, the smallest of "
+                                f"that ladder the resistor range realizes (below the dominance rule's "
+                                f"{rho_v:.4g})")
+                        rho_v = rho_j
+                        break
             except NotPositiveDefiniteError:
                 rho_v, rule = choose_rho(qp, config.r_min, config.r_max)
         else:
@@ -715,22 +904,22 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
         if design is not None:
             pass
         elif rho is None and rho_v > 0:
-            # the smallest of rho * 10^j (j = 0..6) whose H + rho I the resistor range realizes
-            for j in range(7):
-                try:
-                    design = synthesize(qp, hessian=hessian, config=config, regularize=rho_v)
-                    break
-                except RangeError:
-                    if j == 6:
-                        raise
-                    rho_v *= 10.0
-            if j:
-                rule += f"; x10^{j} = {rho_v:.4g}: the smallest that fits the resistor range"
+            # the smallest of rho * 10^(j/2) (j = 0..12) whose H + rho I the resistor range realizes
+            design, rho_v, note = _synthesize_proximal(qp, rho_v, hessian, config)
+            rule += note
         else:
             design = synthesize(qp, hessian=hessian, config=config, regularize=rho_v)
     else:
         rho_v = float(rho or 0.0)
         rule = "given design"
+    if accelerate == "auto":
+        # the exact-residual Krylov step models the board's error as living in the working set's row inputs only,
+        # which holds when the digital shift -H_c^-1 g is the exact stationarity correction (H_c = H, rho = 0) or
+        # nearly (H positive definite, rho from the ladder << its eigenvalues), and it trusts the measured map to be
+        # linear (exact for the piecewise-linear ideal and native engines); for a singular H (the proximal error
+        # is in every direction) or ngspice's Shockley diodes and tolerances the Anderson step is kept (measured:
+        # docs/refinement.md)
+        accelerate = "krylov" if (h_pd or rho_v == 0) and engine != "ngspice" else "anderson"
     fc = FixedCircuit(design, board=board, board_seed=seed, engine=engine, timeout=timeout, dac_bits=dac_bits,
                       adc_bits=adc_bits)
     ref = None
@@ -794,11 +983,28 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
     # from and z = the board's correction; round 0 is the pair (0, u_0) (the one-shot answer is the board's map
     # applied to the residual of u = 0)
     hist_key = np.packbits(ineq & on & (lam > 0)).tobytes()
-    hist = [(np.zeros(fc.n + fc.m), np.concatenate([x, lam]))] if accelerate == "anderson" else []
+    hist = [(np.zeros(fc.n + fc.m), np.concatenate([x, lam]))] if accelerate != "none" else []
     lam_w = lam_weight
-    if accelerate == "anderson" and lam_weight is None:
+    if accelerate != "none" and lam_weight is None:
         lam_w = fc.lam_weights()
     extra = []
+    hres = {}          # accelerate="krylov": digital pieces of each live pair (u_j, z_j) and of its point u_j + z_j
+
+    def digital_pieces(p, S):
+        """Exact digital pieces of the point p = (x, lam) (one H_c LU solve per piece, sparse products): the
+        displacement x0 = -H_c^-1 (H x + f + A' lam) that fixes stationarity (the digital part of every
+        correction), the working set's row residual after it, b'_S = (b - A (x + x0))_S (what the board's analog
+        part answers), and its diagonal-Schur image J b'_S = (H_c^-1 A_S' w, -w on S), w = b'_S / diag(A_S H_c^-1
+        A_S'): a rough estimate of the correction the board would return."""
+        xk, lk = p[:fc.n], p[fc.n:]
+        x0 = -fc._lu.solve(H @ xk + f + A.T @ lk)
+        rows = np.flatnonzero(S)
+        bp = (b_row - A @ (xk + x0))[rows]
+        w = bp / fc.schur_diag(rows)
+        jac = np.zeros(fc.n + fc.m)
+        jac[:fc.n] = fc._lu.solve(A[rows].T @ w)
+        jac[fc.n + rows] = -w
+        return np.concatenate([x0, np.zeros(fc.m)]), bp, jac
     dl_prev = float(np.abs(lam[ineq]).max(initial=0.0))      # size of the last multiplier change (|lam_0 - 0|)
     cache = {}                                                # active set -> margin response per unit (d, nu)
     # node-voltage prediction for the next round's sigma: round 0's answer is the board's map of u = 0's residual
@@ -966,7 +1172,7 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
             key = np.packbits(act).tobytes()
             u_in = np.concatenate([x, lam_use])
             z = np.concatenate([dx, nu])
-            if accelerate == "anderson":
+            if accelerate != "none":
                 if key != hist_key:
                     hist, hist_key, extra = [], key, []
                 hist.append((u_in, z))
@@ -977,7 +1183,39 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
                     dB1, nuB1, _ = cache[key]
                     du = np.concatenate([np.zeros(fc.n), act.astype(float)])
                     extra = [(du, -np.concatenate([dB1, np.where(S, nuB1, 0.0)]))]
-                unew, zpred = _anderson(hist, fc.n, lam_w, extra)
+                if accelerate == "anderson":
+                    unew, zpred = _anderson(hist, fc.n, lam_w, extra)
+                else:
+                    # flexible GMRES on the exact residual: the candidates are the points p_j = u_j + z_j the
+                    # rounds reached (and B's shifted one); each one's error is estimated from its exact residual
+                    # b'_S(p_j) through the board's map as measured: exact on the span of the residuals the board
+                    # answered (its answers minus their digital shifts), diagonal Schur on the rest
+                    pairs = list(hist) + [(hist[-1][0] + du, hist[-1][1] + dz) for du, dz in extra]
+                    live = {}
+                    for e in pairs:
+                        kk = (id(e[0]), id(e[1]))
+                        if kk not in hres:
+                            sh_b, bp_b, jac_b = digital_pieces(e[0], S)        # before: what the board answered
+                            sh_a, bp_a, jac_a = digital_pieces(e[0] + e[1], S)  # after: the candidate point
+                            hres[kk] = (bp_b, e[1] - sh_b, jac_b, sh_a, bp_a, jac_a, e)
+                        live[kk] = hres[kk]
+                    hres = live
+                    rec_ = list(live.values())
+                    Rb = np.stack([q[0] for q in rec_], axis=1)
+                    Zb = np.stack([q[1] for q in rec_], axis=1)
+                    Jb = np.stack([q[2] for q in rec_], axis=1)
+                    ehat = []
+                    for q in rec_:
+                        coef = (np.linalg.lstsq(Rb, q[4], rcond=1e-10)[0] if Rb.size
+                                else np.zeros(Rb.shape[1]))
+                        ehat.append(q[3] + Zb @ coef + q[5] - Jb @ coef)
+                    w_e = np.ones(fc.n + fc.m)
+                    w_e[fc.n:] = lam_w
+                    pts = [q[6][0] + q[6][1] for q in rec_]
+                    zs_ = [q[6][1] for q in rec_]
+                    # the combination minimizing the estimated error, plus that estimated error itself (one
+                    # digital step with the board's measured map: p(alpha) + e_hat(alpha))
+                    unew, zpred = _krylov([pp + e for pp, e in zip(pts, ehat)], [w_e * e for e in ehat], zs_)
             else:
                 unew, zpred = u_in + z, z
             x = unew[:fc.n].copy()
@@ -1026,4 +1264,4 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
     total = float(sum(r.time["total"] for r in out))
     return RefineResult(x=out[-1].x.copy(), rounds=out, rho=rho_v, rho_rule=rule, analog_time_s=total,
                         engine=engine, board=[v.spec() for v in fc.board_specs], reference=refinfo,
-                        design_summary=design.summary(), stopped=stopped)
+                        design_summary=design.summary(), stopped=stopped, accelerate=accelerate)

@@ -15,8 +15,8 @@ from circuitqp.array import ArrayProblem
 from circuitqp.errors import InputError
 from circuitqp.netlist.ir import Netlist, Readout
 from circuitqp.qp import QP
-from circuitqp.reductions import (AffineMap, Chain, ChangeOfVariables, HessianShaping, OneSidedRows, RowScaling,
-                                  ShiftLinearTerm, SignSplit)
+from circuitqp.reductions import (AffineMap, Chain, ChangeOfVariables, HessianShaping, OneSidedRows, RowFactors,
+                                  RowScaling, ShiftLinearTerm, SignSplit)
 from circuitqp.reductions.circuit_steps import RowBalancing, VoltageScaling
 
 
@@ -131,8 +131,9 @@ def reduce_qp(qp: QP, hessian: str = "exact"):
 
 
 def synthesis_chain(hessian: str = "exact", kappa: float | None = None, d: float | None = None,
-                    config: ArrayConfig | None = None) -> Chain:
+                    config: ArrayConfig | None = None, row_factors: dict | None = None) -> Chain:
     """The whole reduction chain from a (checked) QP to the array as built: the QP steps, SignSplit, RowScaling,
+    RowFactors (only with ``row_factors`` {row_origin: factor}: rows made stronger, e.g. for NIC headroom),
     RowBalancing (HessianShaping inside; the exact array DC solver ranks its rounds) and VoltageScaling.
     ``Chain.apply(qp)`` returns (:class:`circuitqp.reductions.circuit_steps.CircuitArray`, inverse data);
     ``Chain.compose(inverse data)`` is the readout x = P V(array nodes) + o."""
@@ -142,18 +143,22 @@ def synthesis_chain(hessian: str = "exact", kappa: float | None = None, d: float
     return Chain(qp_steps(hessian) + [
         SignSplit(),
         RowScaling(config.r_min, config.r_max),
+        *([RowFactors(row_factors)] if row_factors else []),
         RowBalancing(shaping, solve_dc_array, config, iterations=config.balance_iterations),
         VoltageScaling(config, solve_dc_array),
     ])
 
 
 def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: float | None = None,
-               config: ArrayConfig | None = None, regularize: float = 0.0, check: bool = True) -> Design:
+               config: ArrayConfig | None = None, regularize: float = 0.0, check: bool = True,
+               row_factors: dict | None = None, label: str | None = None) -> Design:
     """Synthesize the analog array for ``qp``: ``synthesis_chain(...).apply(qp)``, the readout its composed
     inverse, then the netlist of the array.
 
     hessian: "exact" (default; realized Hessian = kappa*H to rounding) or "paper" (eq. 15 with scale ``d``,
-    error O(1/d)); kappa: fixed Hessian scale (exact only); regularize: add regularize*I to H explicitly.
+    error O(1/d)); kappa: fixed Hessian scale (exact only); regularize: add regularize*I to H explicitly;
+    row_factors: {row_origin: factor} rows scaled up after RowScaling (:class:`RowFactors`); label: a note on the
+    array in the title and the deck comments.
     Raises the InputError family for bad or unrealizable problems (RangeError names the row/variable)."""
     config = config or ArrayConfig()
     if hessian not in ("exact", "paper"):
@@ -165,17 +170,19 @@ def synthesize(qp: QP, hessian: str = "exact", kappa: float | None = None, d: fl
         qp.check_feasible()
     elif regularize:
         qp = qp.replace(H=qp.H + regularize * sp.identity(qp.n, format="csr"))
-    chain = synthesis_chain(hessian, kappa, d, config)
+    chain = synthesis_chain(hessian, kappa, d, config, row_factors=row_factors)
     built, inverse = chain.apply(qp)
     arr, s, vin_final = built.arr, built.arr.volts_per_unit, built.vin
     vmap = Chain.compose(inverse)            # x from the 2n array node voltages (V)
     readout = Readout(arr.roles().variables, vmap.P, vmap.o, duals=_dual_readout(qp, arr, s))
-    nl = arr.to_netlist(readout, config.diode_model, title=f"circuitqp {qp.name} ({hessian} Hessian)",
-                        vin_override=vin_final)
+    title = f"circuitqp {qp.name} ({hessian} Hessian{', ' + label if label else ''})"
+    nl = arr.to_netlist(readout, config.diode_model, title=title, vin_override=vin_final)
     nl.options = dict(config.spice_options)
     nl.meta["tran_options"] = dict(config.spice_tran_options)
     nl.meta["comments"] = {"problem": qp.name, "variables": qp.n, "hessian": hessian,
                            "kappa": f"{arr.kappa:.6g}", "volts_per_unit": f"{s:.6g}"}
+    if label:
+        nl.meta["comments"]["array"] = label
     nl.check()
     if config.nodeset:
         nl.meta["nodeset"] = _nodeset(nl, config.diode_model[1], initial_on=built.diode_on, op=built.op)

@@ -119,3 +119,86 @@ def test_off_guard_keeps_optimum_and_lifts_degenerate_rows(mm_dir):
     vin = {c.meta["row"]: c.value for c in guarded.netlist.by_role("rowsrc")}
     for i, v in after.items():
         assert -v >= cfg.off_guard * (1 - 1e-6) or vin[i] >= rail * (1 - 1e-12), (i, v)
+
+
+# ---------------------------------------------------------------------------------------------- refinement (issue 14)
+# Small vendored problems the refinement rounds solve on the ideal engine: HS51 (singular H, one equality block),
+# HS52 (singular H, rho from the rule), QAFIRO (an LP with 8 equality and 17 inequality rows). The full 52-problem
+# table is tools/bench_refine.py mm (docs/refinement.md, "Maros–Meszaros").
+REFINED = ("HS51", "HS52", "QAFIRO")
+
+
+@pytest.mark.parametrize("name", REFINED)
+def test_refinement_solves_small_mm_problem_to_certificate(mm_dir, name, monkeypatch):
+    import circuitqp.synth as synth_mod
+    from circuitqp.certificate import certify
+    from circuitqp.refine import refine
+
+    calls = {"n": 0}
+    real = synth_mod.synthesize
+
+    def counting(*a, **kw):          # the real synthesis, counted: the rounds must not re-synthesize
+        calls["n"] += 1
+        return real(*a, **kw)
+
+    monkeypatch.setattr(synth_mod, "synthesize", counting)
+    qp = load_problem(mm_dir / f"{name}.mat")
+    daqp, qpoases = solve_reference(qp, "daqp"), solve_reference(qp, "qpoases")
+    f_ref = min(daqp.objective, qpoases.objective)
+    assert abs(daqp.objective - qpoases.objective) <= 1e-6 * max(1.0, abs(f_ref))   # the two references agree
+    seen = []
+
+    def stop(rr):
+        seen.append(calls["n"])
+        return rr.obj_error <= 1e-6 and rr.certificate.primal_infeasibility <= 1e-6
+
+    r = refine(qp, engine="ideal", rounds=50, stop_kkt=1e-12, stop_when=stop)
+    assert r.rho > 0                                     # singular H: proximal rounds
+    last = r.rounds[-1]
+    # the verdict on the ORIGINAL problem, certified again here from the returned x and multipliers
+    m = last.multipliers
+    cert = certify(qp, last.x, m["ineq"], m["eq"], m["lb"], m["ub"], tol=1e-6)
+    assert cert.primal_infeasibility <= 1e-6
+    assert abs(qp.objective(last.x) - f_ref) / max(1.0, abs(f_ref)) <= 1e-6
+    assert last.k <= 50
+    # every round after round 0 is a DAC update + settling + ADC read on the same circuit: no synthesis, the
+    # same conductances, and the modelled time is exactly that breakdown
+    assert len(set(seen)) == 1 and seen[0] >= 1
+    for rr in r.rounds:
+        assert rr.conductances_fixed
+        assert set(rr.time) == {"dac", "dac_settle", "settle", "adc", "total"}
+        assert rr.time["total"] == pytest.approx(rr.time["dac"] + rr.time["dac_settle"] + rr.time["settle"]
+                                                 + rr.time["adc"], rel=1e-12)
+
+
+def test_span_scaling_fits_rows_column_scaling_leaves_out_of_range(mm_dir):
+    """PRIMALC2's widest row spans 2.2e5 (sum/min); the geometric-mean column scaling leaves 1.2e5 > 1e5 (the
+    resistor range), the LP scaling brings every row inside, and synthesis then gets past the row scaling."""
+    from circuitqp.refine import _scaled_qp, column_scaling, max_row_span, span_scaling
+    qp = load_problem(mm_dir / "PRIMALC2.mat")
+    limit = 10e6 / 100.0
+    assert max_row_span(qp) > limit
+    with pytest.raises(RangeError, match="coefficients span"):
+        synthesize(qp, regularize=1.0)
+    assert max_row_span(_scaled_qp(qp, column_scaling(qp))) > limit
+    d = span_scaling(qp)
+    qs = _scaled_qp(qp, d)
+    assert max_row_span(qs) <= limit
+    # exact change of variables: objective and row residuals of x equal those of y = x / d
+    x = solve_reference(qp).x
+    y = x / d
+    assert qs.objective(y) == pytest.approx(qp.objective(x), rel=1e-12, abs=1e-12)
+    assert np.allclose(qs.A_ineq @ y, qp.A_ineq @ x, rtol=1e-12, atol=1e-12 * float(np.abs(qp.A_ineq @ x).max()))
+
+
+def test_rho_ladder_skips_errors_rho_cannot_fix(mm_dir):
+    """A row-span RangeError is not retried with a larger rho (rows do not contain rho); a shaping-resistor one
+    is."""
+    from circuitqp.refine import _rho_can_fix
+    qp = load_problem(mm_dir / "PRIMALC2.mat")
+    with pytest.raises(RangeError) as row_err:
+        synthesize(qp, regularize=1.0)
+    assert not _rho_can_fix(row_err.value)
+    with pytest.raises(RangeError) as shape_err:
+        synthesize(load_problem(mm_dir / "DUALC5.mat"))
+    assert "shaping resistor" in str(shape_err.value) and _rho_can_fix(shape_err.value)

@@ -2,17 +2,20 @@
 """Benchmark: native transient engine vs ngspice on MPC-QP arrays of growing size (issue 11).
 
 For each size n (variables; ``testing.mpc_qp(6, 4, n // 10)``): synthesize, realize with op-amp NICs
-(``circuitqp.realize.REFERENCE``: OPA2365, compensated ``ocs`` NICs, reference parasitics), and simulate a DAC update
+(``realize``'s default part OPA2365, ``ocs`` NICs with ``circuitqp.realize.REFERENCE``'s compensation, margins and
+parasitics), and simulate a DAC update
 (row inputs from 99 % to 100 % of their values, 10 ns ramp) for ``--stop`` seconds on ``--points`` output points,
 natively (``transient(method="auto")``: the stiff integrator above 800 unknowns) and through ngspice 39 in the
 killable worker (``run_transient_isolated``; ngspice's own settings: the deck's ``.options`` from the synthesis,
 TMAX = the output step, default trapezoidal integration; ``--ng-timeout`` wall-clock limit). Each size runs in its own
 child process so that the peak resident memory (ru_maxrss) is per size.
 
-Reported per size: MNA unknowns, nnz(G + C), native transient wall and CPU time (``time.process_time``; the
+Reported per size: CPU time of the synthesis, the realization and the circuit set-up (``synth_cpu_s``,
+``realize_cpu_s``, ``circuit_cpu_s``), MNA unknowns, nnz(G + C), native transient wall and CPU time (``time.process_time``; the
 machine is shared, so CPU time is the figure to compare), ngspice wall time (or "timeout"), peak memory
 (ru_maxrss of the size's process), the load average, the native readout's distance to the QP optimum at the end,
-and whether it settled. The native run records only the readout nets (``transient(nodes=readout.nodes)``: the
+and whether it settled; ``counters`` holds the stages of the transient (``op_cpu_s``, ``integrate_cpu_s``,
+``verdict_cpu_s``: operating point, integration, stability verdict). The native run records only the readout nets (``transient(nodes=readout.nodes)``: the
 waveform storage is O(readout nets x points), not O(nets x points) - 3.2 GB at 10,000 variables otherwise).
 ``--json``: last line ``{"sizes", "native_s", "native_cpu_s", "ngspice_s", "growth_exponent",
 "growth_exponent_wall"}`` (``growth_exponent``: slope of log native CPU time vs log nnz, least squares over the
@@ -44,17 +47,23 @@ def one(n: int, stop: float, points: int, ng_timeout: float, ngspice: bool) -> d
     from circuitqp.synth import synthesize
     out = {"n": n}
     t0 = time.perf_counter()
+    c0 = time.process_time()
     qp = testing.mpc_qp(6, 4, max(1, n // 10))
     design = synthesize(qp)
+    out["synth_cpu_s"] = time.process_time() - c0
+    c0 = time.process_time()
     par = Parasitics(c_variable=REFERENCE["c_variable"], c_row=REFERENCE["c_row"], c_nic=REFERENCE["c_nic"])
     nl = realize(design.netlist, "opamp", nic_comp=REFERENCE["nic_comp"], nic_margin=REFERENCE["nic_margin"],
                  nic_min_headroom=REFERENCE["nic_min_headroom"], parasitics=par)
+    out["realize_cpu_s"] = time.process_time() - c0
     vals = {c.name: c.value for c in nl.by_role("rowsrc")}
     for k, v in vals.items():
         nl[k].value = 0.99 * v
     nl = input_step(nl, vals, t_rise=1e-8)
     out["build_s"] = time.perf_counter() - t0
+    c0 = time.process_time()
     ckt = Circuit(nl)
+    out["circuit_cpu_s"] = time.process_time() - c0
     out["unknowns"] = ckt.N
     out["nnz"] = int((ckt.G + ckt.C).nnz)
     out["diodes"] = len(ckt.pl)

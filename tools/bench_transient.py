@@ -16,7 +16,8 @@ the other (``--mc-ngspice K`` of them, or as many as fit in ``--mc-ngspice-budge
 the time for N is the median run time x N and is marked as extrapolated).
 
 ``--equal-accuracy``: both engines' error against a fine-step ngspice reference (gear, reltol 1e-6, TMAX = step/20)
-on the ``--cases``; ngspice swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-2/1e-3/1e-4, TMAX = step, 10 or 100 steps;
+on the ``--cases``; ngspice swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-1/3e-2/1e-2/1e-3/1e-4, TMAX = step, 10
+or 100 steps or uncapped, TRTOL 7 (default)/50/1000;
 abstol 1e-12, vntol 1 uV, every diode N = 1e-4 instead of the deck's .op-accuracy options); the ratio uses the
 fastest ngspice setting at least as accurate as the native run (a lower bound of the native advantage: the
 native error includes the ideal-switch vs N = 1e-4 diode model difference).
@@ -331,6 +332,19 @@ NG_SETTINGS = [  # ngspice transient settings swept by --equal-accuracy: (label,
     ("trap reltol=1e-2 tmax=10 step", {"method": "trap", "reltol": 1e-2}, 10.0),
     ("gear reltol=1e-2 tmax=10 step", {"method": "gear", "reltol": 1e-2}, 10.0),
     ("trap reltol=1e-2 tmax=100 step", {"method": "trap", "reltol": 1e-2}, 100.0),
+    # session 5: looser still (the native error is the ideal-switch vs N = 1e-4 diode model difference, not solver
+    # error, so a looser ngspice run may still reach it); tmax None = no cap (tmax = stop)
+    ("gear reltol=1e-2 tmax=100 step", {"method": "gear", "reltol": 1e-2}, 100.0),
+    ("trap reltol=1e-2 tmax=stop", {"method": "trap", "reltol": 1e-2}, None),
+    ("trap reltol=3e-2 tmax=stop", {"method": "trap", "reltol": 3e-2}, None),
+    ("trap reltol=1e-1 tmax=stop", {"method": "trap", "reltol": 1e-1}, None),
+    ("gear reltol=1e-1 tmax=stop", {"method": "gear", "reltol": 1e-1}, None),
+    # reltol does not bind from rest (the same error and CPU time at 1e-2 ... 1e-1); TRTOL (default 7, the factor
+    # on ngspice's local-truncation-error estimate) does. From rest: trap trtol=50 0.65 s CPU (error 8.4e-7),
+    # trtol=200 4.1 s (rejected steps; gear trtol=50 7.0 s), trtol=1000 0.52 s (error 5.6e-6, still below the
+    # native 2.18e-5); DAC update: trap trtol=50 0.22 s, trtol=1000 0.12 s (errors 2.9e-8 / 2.8e-7)
+    ("trap reltol=1e-2 trtol=50 tmax=stop", {"method": "trap", "reltol": 1e-2, "trtol": 50}, None),
+    ("trap reltol=1e-2 trtol=1000 tmax=stop", {"method": "trap", "reltol": 1e-2, "trtol": 1000}, None),
 ]
 NG_REFERENCE = ("gear reltol=1e-6 tmax=step/20", {"method": "gear", "reltol": 1e-6}, 0.05)
 NG_COMMON = {"abstol": 1e-12, "vntol": 1e-6, "itl4": 100}   # transient tolerances shared by every setting
@@ -374,10 +388,11 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
         rows = []
         for lab, opts, k in NG_SETTINGS:
             deck = _ng_variant(nl, opts)
+            tmax = stop if k is None else k * step
             try:
-                run_transient_isolated(deck, step, stop, tmax=k * step, timeout=timeout)   # worker started
+                run_transient_isolated(deck, step, stop, tmax=tmax, timeout=timeout)   # worker started
                 r, tg, tg_cpu, _, _ = timed_cpu(
-                    lambda: run_transient_isolated(deck, step, stop, tmax=k * step, timeout=timeout), runs, True)
+                    lambda: run_transient_isolated(deck, step, stop, tmax=tmax, timeout=timeout), runs, True)
                 e = errs(r)
                 rows.append({"setting": lab, "median_s": tg, "median_cpu_s": tg_cpu, "readout_err": e[0],
                              "node_err_V": e[1]})

@@ -10,7 +10,10 @@ For a varied ideal array (:func:`circuitqp.board.variations.apply_variations`) :
 3. runs the native transient (``circuitqp.sim.transient``) from a DAC update: the row sources step from their
    previous values (0 V with ``step="rest"``, or ``(1 - step) v`` for a fraction ``step``) to the sample's values
    at t = 0 (``realize.input_step``, 1 ns ramp) and measures the settling time (``circuitqp.sim.metrics``) to one
-   ADC LSB of each bounded output's range (``settle_bits``; 1 % of the waveform's swing for unbounded outputs);
+   ADC LSB of each bounded output's range (``settle_bits``; 1 % of the waveform's swing for unbounded outputs).
+   From rest every row diode sits at 0 V, a degenerate complementarity problem; when the operating point's Lemke
+   pivoting fails there, the run starts from the zero state instead (``uic``: every capacitor discharged, equal to
+   the rest state up to the op-amp offsets) and the record's ``start`` says so;
 4. reads the outputs at the ADC sample instant ``t_adc`` (default: the end of the run; with a crosstalk aggressor
    the last instant before it at the sampled phase of the aggressor period) through the measurement sources (ADC).
 
@@ -23,7 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from circuitqp.errors import CircuitQPError, InputError
+from circuitqp.errors import CircuitQPError, InputError, SimulationError
 from circuitqp.realize import REFERENCE, AutoComp
 
 
@@ -260,7 +263,17 @@ def evaluate_dynamic(nl, variations, cfg: DynamicConfig, rng, x_ref, out_range=N
         for name, v in srcs.items():
             pre[name].value = 0.0 if cfg.step == "rest" else (1.0 - float(cfg.step)) * v
         st = input_step(pre, srcs, t_rise=1e-9)
-        res = transient(st, cfg.dt or cfg.stop / 1000.0, cfg.stop)
+        try:
+            res = transient(st, cfg.dt or cfg.stop / 1000.0, cfg.stop)
+            out["start"] = "operating point"
+        except SimulationError as e:
+            if cfg.step != "rest" or "Lemke" not in str(e):
+                raise
+            # from rest every row input is 0 V and every row diode sits at 0 V: a degenerate complementarity
+            # problem the operating point's Lemke pivoting may cycle on. The rest state is then the zero state
+            # (every capacitor discharged, uic), which it equals up to the op-amp offsets (uV, below the ADC LSB)
+            res = transient(st, cfg.dt or cfg.stop / 1000.0, cfg.stop, uic=True)
+            out["start"] = f"zero state (uic): the rest state's operating point failed ({e})"
         stable = bool(verdict.stable and res.stable)
         out["stable"] = stable
         t = res.time

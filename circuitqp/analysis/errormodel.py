@@ -18,15 +18,17 @@ DC operating point. The JSON file carries the provenance (sweep configuration, h
     report = validate(model, test_records)    # predicted vs measured RMS on held-out samples
 
 The closed-loop (structured) model of a board in the loop is fitted from flight logs by
-:func:`fit_flight_error_model` (defined in :mod:`circuitqp.errormodel`, below control, re-exported here):
-docs/error_model.md.
+:func:`fit_flight_error_model`, and the per-active-set model from calibration boards' answers to a QP sequence by
+:func:`fit_set_error_model` (both defined in :mod:`circuitqp.errormodel`, below control, re-exported here; the
+calibration data come from :func:`circuitqp.control.validate.replay_board`): docs/error_model.md.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from circuitqp.errormodel import (FEATURES, FORMAT, TERMS, ErrorModel, ErrorModelError,  # noqa: F401
-                                  ErrorSampler, _law_eval, fit_flight_error_model, law_bias)
+from circuitqp.errormodel import (FEATURES, FORMAT, SET_TERMS, TERMS, ErrorModel, ErrorModelError,  # noqa: F401
+                                  ErrorSampler, SetSampler, _law_eval, active_key, fit_flight_error_model,
+                                  fit_set_error_model, law_bias)
 
 
 def _arrays(records) -> tuple:

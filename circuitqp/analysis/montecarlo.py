@@ -61,6 +61,7 @@ class SweepProblem:
     x_nominal: np.ndarray | None = None
     qp: object = None                     # the QP each sample's answer is certified against (None: no certificate)
     cert_tol: object = None               # certificate tolerance (float or {condition: float}); None = "montecarlo"
+    meta: dict = field(default_factory=dict)   # how the array was made (e.g. the report's "board" array info)
 
 
 def prepare(problem, design=None) -> SweepProblem:

@@ -4,7 +4,11 @@
     summary = report("problem.json", "out/rep", samples=200, scheduler="inline")
 
 Options below are named as the ``circuitqp report`` flags; the keyword arguments of :class:`ReportConfig` use the
-same names with ``_`` (``--settling-samples`` -> ``settling_samples``). Runs on one dask cluster (local by default, ``--scheduler ADDRESS`` for an existing one, ``inline`` in-process):
+same names with ``_`` (``--settling-samples`` -> ``settling_samples``). The array: ``--design FILE``, or synthesized
+from the QP — for ``--nic-design reference`` (the default) as the board is built (:func:`board_array`: every node
+and row input inside the NIC op-amps' output swing at the low rail, every NIC with >= 5 % DC headroom, also for the
+rows that may turn on), for ``previous`` with the default ``synth.ArrayConfig``. Runs on one dask cluster (local by
+default, ``--scheduler ADDRESS`` for an existing one, ``inline`` in-process):
 
 1. **main sweep** (N samples): resistor tolerance ``--tolerance`` %, NIC set resistors trimmed to the realized
    stars with 0.1 % mismatch and conductance margin ``--nic-margin`` (default: the ``--nic-design``'s, 0 for the
@@ -52,25 +56,140 @@ DIGIPOT_FULL_SCALE = (5e3, 10e3, 50e3, 100e3, 1e6)
 #: Op-amp parts ordered from cheapest to most expensive (assumption: typical single-unit distributor prices of the
 #: dual parts, TLV9062 < OPA2365 < ADA4807-2; not from a data sheet — override with --part-order).
 PART_ORDER = ("TLV9062", "OPA2365", "ADA4807")
-#: Board designs ``--nic-design`` selects (``DynamicConfig`` fields of the op-amp realization, and ``dc_margin``:
-#: the main and tolerance sweeps' NIC conductance margin, the ``--nic-margin`` default). "reference" is
-#: ``circuitqp.realize.REFERENCE`` (ADA4807, compensation across each NIC's set resistor sized from its port
-#: capacitance, per-NIC "auto" margins bounded to a 1e-4 relative DC change): stable without a blanket margin, so
-#: its DC sweep realizes the NICs exactly. "previous" is the report before 2026-12-18 (OPA2365, 1 nF across every
-#: NIC's R2, every NIC 1 % stronger: ``--nic-margin -0.01``), still the default: on the report's synthesized array
-#: (+-2.5 V, active rows with near-zero NIC headroom) "reference" is not stable in every sample (docs/report.md,
-#: "Board design").
+#: Board designs ``--nic-design`` selects (``DynamicConfig`` fields of the op-amp realization; ``dc_margin``: the
+#: main and tolerance sweeps' NIC conductance margin, the ``--nic-margin`` default; ``array``: how the report's array
+#: is synthesized). "reference" (the default) is ``circuitqp.realize.REFERENCE`` (ADA4807, compensation across each
+#: NIC's set resistor sized from its port capacitance, per-NIC "auto" margins bounded to a 1e-4 relative DC change)
+#: on the "board" array (:func:`board_array`: every node and input inside the op-amps' output swing, every NIC with
+#: >= 5 % DC headroom), so its DC sweep realizes the NICs exactly (no blanket margin). "previous" is the report
+#: before 2026-12-18: OPA2365, 1 nF across every NIC's R2, every NIC 1 % stronger (``--nic-margin -0.01``), on the
+#: default ``synth.ArrayConfig`` array (+-2.5 V, rows with near-zero NIC headroom; docs/report.md, "Board design").
 NIC_DESIGNS = {
     "reference": {"part": REFERENCE["part"], "nic_comp": REFERENCE["nic_comp"],
                   "nic_comp_excess": REFERENCE.get("nic_comp_excess"), "nic_margin": REFERENCE["nic_margin"],
-                  "nic_min_headroom": REFERENCE["nic_min_headroom"], "dc_margin": 0.0},
+                  "nic_min_headroom": REFERENCE["nic_min_headroom"], "dc_margin": 0.0, "array": "board"},
     "previous": {"part": PREVIOUS_REFERENCE["part"], "nic_comp": PREVIOUS_REFERENCE["nic_comp"],
-                 "nic_comp_excess": None, "nic_margin": 0.0, "nic_min_headroom": 0.05, "dc_margin": -0.01},
+                 "nic_comp_excess": None, "nic_margin": 0.0, "nic_min_headroom": 0.05, "dc_margin": -0.01,
+                 "array": "default"},
 }
 
 
 class ReportError(InputError):
     """Bad ``circuitqp report`` arguments."""
+
+
+# ------------------------------------------------------------------------------------------------ the array
+#: NIC DC headroom (``circuitqp.realize.nic_headroom``: the fraction by which a NIC may come out weaker before the
+#: array turns unstable) the report's "board" array gives every row (:func:`board_array`): REFERENCE's
+#: ``nic_min_headroom`` (5 %), so ``realize``'s "auto" margins have nothing to strengthen. 1 % resistors and 0.1 %
+#: NIC mismatch move a row's headroom by about 1 %; the fixed board keeps >= 6.6 % at its weakest row
+#: (docs/board.md). (10 % is out of reach on the MAV array: scaling every row up moves the split rows' headroom
+#: down to 1 %.)
+MIN_NIC_HEADROOM = REFERENCE["nic_min_headroom"]
+#: Largest factor a row is scaled by in one headroom round, and the rounds (:func:`board_array`).
+_ROW_FACTOR_MAX, _HEADROOM_ROUNDS = 4.0, 6
+
+
+def array_config(parts, rail_tol_pct: float, input_spread: float):
+    """The ``circuitqp.synth.ArrayConfig`` of the report's "board" array: every node and row input within the
+    linear output range of the NIC op-amps, as the fixed board keeps its DAC values inside ``v_source_max``.
+
+    The usable swing is the smallest over ``parts`` of (V+ (1 - ``rail_tol_pct`` %) - output swing -
+    ``circuitqp.realize.RAIL_GUARD``) (V): the op-amp's clamp at the lowest supply the rail spread draws, minus the
+    guard ``realize`` keeps; the synthesized values sit below it by ``input_spread`` (the report moves the row
+    inputs by up to that fraction) and by the NIC's R1/R2 (the op-amp output is the port voltage times
+    (1 + R1/R2)): ``ArrayConfig(v_rail = swing, headroom = 1 - 1 / ((1 + input_spread) (1 + nic_ratio)))``."""
+    from circuitqp.devices.opamp import opamp_model
+    from circuitqp.realize import RAIL_GUARD, REFERENCE
+    from circuitqp.synth import ArrayConfig
+    swings = []
+    for p in parts:
+        m = opamp_model(p)
+        swings.append(min(m.v_pos, -m.v_neg) * (1.0 - rail_tol_pct / 100.0) - m.swing - RAIL_GUARD)
+    v = min(swings)
+    if not v > 0:
+        raise ReportError(f"--rail-tol {rail_tol_pct:g}: no op-amp output swing is left for the array")
+    return ArrayConfig(v_rail=v, headroom=1.0 - 1.0 / ((1.0 + input_spread) * (1.0 + REFERENCE["nic_ratio"])))
+
+
+def _synthesize(qp, config, factors):
+    """``circuitqp.synth.synthesize(qp, config=config)`` with the rows of ``factors`` {row_origin: factor} scaled
+    after RowScaling (:class:`circuitqp.reductions.RowFactors`)."""
+    from circuitqp.synth import synthesize
+    return synthesize(qp, config=config, row_factors=factors or None, check=False,
+                      label="board array (NIC headroom, op-amp swing)")
+
+
+def conducting_headroom(nl) -> dict:
+    """{row: NIC DC headroom (``circuitqp.realize.nic_headroom``) of each diode row of the array netlist ``nl`` as if
+    its diode conducted}, the other diodes in their states at ``nl``'s exact DC operating point. An inactive row
+    has an open port (headroom 1) where it is, but a tolerance draw or a moved input may turn it on: the DC
+    problem of every draw has a solution only if each row that may conduct keeps its headroom then."""
+    from circuitqp.netlist.ir import Component
+    from circuitqp.realize import copy_netlist, nic_headroom
+    from circuitqp.sim.dc import solve_dc
+    on = solve_dc(nl, check=False).diode_on
+    diodes = [c for c in nl.components if c.role == "diode" and c.kind == "D"]
+    out = {}
+    for d in diodes:
+        q = copy_netlist(nl)
+        for k, c in enumerate(q.components):
+            if c.kind == "D" and c.role == "diode":   # linear: conducting = 1 mohm, blocking = 1 Tohm
+                r = 1e-3 if (c.name == d.name or on.get(c.name)) else 1e12
+                q.components[k] = Component("R", f"RLIN_{c.name}", c.nodes[:2], r, meta=dict(c.meta))
+        out[int(d.meta["row"])] = float(nic_headroom(q)[d.meta["row"]])
+    return out
+
+
+def _headrooms(nl) -> dict:
+    from circuitqp.realize import nic_headroom
+    h = {int(r): float(v) for r, v in nic_headroom(nl).items()}
+    for r, v in conducting_headroom(nl).items():
+        h[r] = min(h[r], v)
+    return h
+
+
+def board_array(qp, config, min_headroom: float = MIN_NIC_HEADROOM):
+    """(``circuitqp.synth.Design``, info) of ``qp`` synthesized as the board is built: within ``config``'s swing
+    (:func:`array_config`) and with every NIC's DC headroom — where the row is and, for a diode row, as if it
+    conducted (:func:`conducting_headroom`) — raised towards ``min_headroom``. Rows below it are scaled up (their
+    conductances, before the Hessian shaping re-cancels the natural Hessian: the board's mirror-row scaling,
+    ``circuitqp.board.design.Candidate.mirror_scale``) by up to 4x per round (1.25 min_headroom / h: the headroom
+    grows about linearly with the factor), for at most 6 rounds; a round whose shaping leaves the resistor range is
+    retried with the factors' geometric mean with the last good ones (3 times), then the last good design is kept.
+    info: {"row_factors": {row: factor}, "nic_headroom": {row: h}, "min_headroom", "headroom_met" (every row
+    reached it), "worst_row", "v_rail", "headroom", "volts_per_unit"}."""
+    from circuitqp.errors import RangeError
+    qp = qp.check_convex(0.0)
+    qp.check_feasible()
+    good, factors = {}, {}
+    d = _synthesize(qp, config, good)
+    h = _headrooms(d.netlist)
+    for _ in range(_HEADROOM_ROUNDS):
+        low = {r: v for r, v in h.items() if v < min_headroom}
+        if not low:
+            break
+        factors = dict(good)
+        for r, v in low.items():
+            o = tuple(d.array.row_origin[r])
+            factors[o] = good.get(o, 1.0) * min(_ROW_FACTOR_MAX, max(1.25 * min_headroom / max(v, 1e-6), 1.1))
+        for _try in range(4):
+            try:
+                d_new = _synthesize(qp, config, factors)
+                break
+            except RangeError:
+                factors = {o: float(np.sqrt(f * good.get(o, 1.0))) for o, f in factors.items()}
+        else:
+            break
+        d, good = d_new, factors
+        h = _headrooms(d.netlist)
+    origin = [tuple(o) for o in d.array.row_origin]
+    worst = min(h, key=h.get)
+    info = {"row_factors": {int(origin.index(o)): float(f) for o, f in good.items() if o in origin},
+            "nic_headroom": h, "min_headroom": float(min_headroom), "headroom_met": bool(h[worst] >= min_headroom),
+            "worst_row": int(worst), "v_rail": float(config.v_rail), "headroom": float(config.headroom),
+            "volts_per_unit": float(d.volts_per_unit)}
+    return d, info
 
 
 def _floats(s, what):
@@ -132,7 +251,7 @@ class ReportConfig:
     budget_digipot_bits: int = 8
     budget_crosstalk_pf: float = 2.0
     budget_sources: str | None = None
-    nic_design: str = "previous"
+    nic_design: str = "reference"
 
     def __post_init__(self):
         if self.nic_design not in NIC_DESIGNS:
@@ -388,7 +507,14 @@ def check_config(a: "ReportConfig"):
         if not os.path.isfile(a.design):
             raise ProblemFileError(f"--design {a.design!r}: no such file")
         design = read_spice(a.design)
+    array_info = {"kind": "design file" if design is not None else NIC_DESIGNS[a.nic_design]["array"]}
+    if design is None and array_info["kind"] == "board":
+        parts_used = [a.part] + [p.strip() for p in a.parts.split(",") if p.strip()] if a.settling_samples else \
+            [a.part]
+        design, info = board_array(qp, array_config(parts_used, a.rail_tol, a.input_spread))
+        array_info.update(info, parts=[p.upper() for p in parts_used])
     prob = prepare(qp, design)
+    prob.meta.update(array=array_info)
     K = int(a.settling_samples)
     Ks = max(2, K // 2) if K else 0
     rows = _ints(a.digipot_rows, "digipot-rows") if a.digipot_rows else digipot_rows(prob.netlist)
@@ -461,7 +587,8 @@ def run_report(a: "ReportConfig") -> dict:
     return summary
 
 
-KEY_FIGURES = ("samples", "rms_error", "rms_error_pct_range", "settling_time_s", "stable_fraction",
+KEY_FIGURES = ("nic_design", "samples", "dc_valid_fraction", "rms_error", "rms_error_pct_range", "settling_time_s",
+               "stable_fraction",
                "cheapest_tolerance_pct", "cheapest_digipot_bits", "cheapest_opamp", "error_model")
 
 
@@ -593,6 +720,7 @@ def summarize(a, prob, results, tols, bits_l, cpfs, parts, order, rows) -> tuple
         "cheapest_opamp": cheapest_part, "part_order": order, "answer_notes": edge,
         "tolerance_from_law": tol_law, "error_budget": budget,
         "variations": main.header["config"]["variations"], "dynamic": main.header["config"].get("dynamic"),
+        "nic_design": a.nic_design, "array": prob.meta.get("array"),
         "command": _command(a),
         "notes": ("dynamic evaluation switched off (--settling-samples 0): no settling time, no stability"
                   if K == 0 else
@@ -605,7 +733,8 @@ def summarize(a, prob, results, tols, bits_l, cpfs, parts, order, rows) -> tuple
 
 def _command(a) -> str:
     return " ".join(["circuitqp report", str(a.problem), "--samples", str(a.samples), "--settling-samples",
-                     str(a.settling_samples), "--budget", f"{a.budget:g}", "--out", str(a.out)] +
+                     str(a.settling_samples), "--budget", f"{a.budget:g}", "--nic-design", a.nic_design,
+                     "--out", str(a.out)] +
                     ([] if a.scheduler is None else ["--scheduler", str(a.scheduler)]))
 
 
@@ -714,6 +843,7 @@ def _markdown(s, plots) -> str:
              + (" (the search grid's limit)" if s["tolerance_from_law"]["largest_tol_pct_within_budget"]
                 == s["tolerance_from_law"]["grid_max_pct"] else "")]) + [
              "", "## Main sweep", "",
+             f"- NIC design {s['nic_design']}; array: {_array_text(s['array'])}",
              f"- samples: {s['samples']}, DC-valid fraction {f(s['dc_valid_fraction'])}",
              f"- KKT certificates against the nominal QP (tolerance of circuitqp.certificate for Monte Carlo): "
              f"{s['certificates']['certified']} certified, {s['certificates']['failed_certificate']} failed (their "
@@ -772,6 +902,18 @@ def _markdown(s, plots) -> str:
                          f"{f(r['rms_error_pct_range'])} | {f(p95)} |")
     lines += [""] + [f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots] + [""]
     return "\n".join(lines)
+
+
+def _array_text(arr) -> str:
+    if not arr or arr.get("kind") != "board":
+        return {"default": "the default synthesis (synth.ArrayConfig, +-2.5 V)",
+                "design file": "the --design file"}.get((arr or {}).get("kind"), "n/a")
+    h = arr["nic_headroom"]
+    return (f"board (every node and input within {arr['v_rail'] * (1 - arr['headroom']):.4g} V: the op-amps' "
+            f"{arr['v_rail']:.4g} V swing at the low rail over (1 + input spread)(1 + R1/R2); NIC headroom >= "
+            f"{arr['min_headroom']:g} {'met' if arr['headroom_met'] else 'NOT met'}, weakest row "
+            f"{arr['worst_row']} at {min(h.values()):.3g}; rows scaled: "
+            + ", ".join(f"{r} x{v:.3g}" for r, v in arr["row_factors"].items()) + ")")
 
 
 def _html(md, plots) -> str:

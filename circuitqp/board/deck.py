@@ -19,6 +19,10 @@ for the row diodes, parasitic capacitors. In the deck
   series resistors, a DAC channel, a diode built as a superdiode) is preceded by a ``* KiCad:`` comment naming
   the parts. The KiCad board uses its own op-amp (OPA376) and E-series values; the deck keeps the simulated
   part and the exact values, so it is the board of the simulations, referenced like the KiCad one;
+* kept row diodes carry the flying board's near-ideal model (N = :data:`ROW_DIODE_N`, see
+  :func:`sharpen_row_diodes`): the native engine simulates them as ideal switches, ngspice as junctions whose drop
+  is then < 0.1 uV, so both engines simulate the same circuit (the synthesis' N = 1e-4 left 1.8 mV between them);
+* all comment text passes :func:`circuitqp.names.safe_text`, the subcircuit name :func:`circuitqp.names.safe_name`;
 * ``board_seed`` draws the part tolerances once (:mod:`circuitqp.board.variations`: ``resistor_tol`` on every
   array resistor, ``nic_mismatch`` on the NICs, matched to their rows), before the op-amp realization; the NIC
   margins (``REFERENCE["nic_margin"] = "auto"``) are those of the nominal array, as a board designer fixes them.
@@ -26,6 +30,10 @@ for the row diodes, parasitic capacitors. In the deck
     from circuitqp.board.deck import board_netlist, board_deck
     nl = board_netlist(design.netlist, part="OPA2365", board_seed=3)
     text = board_deck(nl, design.netlist, tran={"step": 1e-6, "stop": 1e-3})
+
+:func:`model_board_deck` writes the flying board of :mod:`circuitqp.board.model` (a seeded ``Board``) at one
+firmware program: every digipot at its code (R = R_W + R_AB code / 256, this board's drawn R_W and R_AB), every
+DAC channel at its code, each with a ``* setting:`` comment.
 """
 from __future__ import annotations
 
@@ -35,6 +43,7 @@ import re
 import numpy as np
 
 from circuitqp.errors import InputError, NetlistError
+from circuitqp.names import safe_name, safe_text
 from circuitqp.netlist.ir import GROUND, Component, Netlist
 
 PINS = ("inp", "inn", "vcc", "vee", "out")
@@ -42,12 +51,16 @@ OPAMP_ROLES = ("opamp", "nic_opamp", "sd_opamp")
 SUPPLY = ("vcc", "vee")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _PATH = re.compile(r"^[A-Za-z0-9_./+-]+$")
-_NOTE_BAD = re.compile(r"[^A-Za-z0-9_.+/=,():; -]+")
+#: Emission coefficient of the board's kept row diodes (:func:`sharpen_row_diodes`), the one of the flying board's
+#: row diodes (``circuitqp.board.model.DIODE_MODEL``): forward drop N*Vt*ln(1 + I/IS) = 58 nV at 4.7 mA
+#: (IS = 1e-12 A) in ngspice, an ideal switch natively.
+ROW_DIODE_N = 1e-7
 
 
 def _note(s, limit: int = 300) -> str:
-    """One comment line from ``[A-Za-z0-9_.+/=,():; -]`` (other characters, line breaks included, become ``_``)."""
-    return _NOTE_BAD.sub("_", str(s))[:limit]
+    """One comment line: :func:`circuitqp.names.safe_text` of ``s`` (``[A-Za-z0-9_.+-]`` and space; names read
+    from a user's deck or problem file never open a card)."""
+    return safe_text(s, limit, fallback="-")
 
 
 class BoardDeckError(InputError):
@@ -101,6 +114,7 @@ def board_netlist(ideal: Netlist, part="OPA2365", diodes: str = "keep", board_se
             nl.meta = {**nl.meta, "nodeset": dict(ideal.meta["nodeset"])}
         out = realize(nl, "opamp", nic_margin=margin, **kw)
     add_supply(out)
+    sharpen_row_diodes(out)
     com = dict(out.meta.get("comments", {}))
     com["board"] = (f"opamp {out.meta['realization']['part']}, diodes {diodes}, REFERENCE NIC design and "
                     "parasitics")
@@ -113,6 +127,59 @@ def board_netlist(ideal: Netlist, part="OPA2365", diodes: str = "keep", board_se
             out[name].value = 0.0
         out = input_step(out, srcs, t_rise=1e-9)
     return out
+
+
+def sharpen_row_diodes(nl: Netlist, n: float | None = None) -> Netlist:
+    """Give the kept row diodes (role ``"diode"``) of the realized board ``nl`` a near-ideal model whose forward
+    drop in ngspice is below 0.1 uV: emission coefficient ``n`` (default :data:`ROW_DIODE_N`) instead of the
+    synthesis' N (1e-4: N*Vt*ln(1 + I/IS) ~ 48-58 uV at 0.1-5 mA), in place; returns ``nl``.
+
+    Why: the native engine simulates every near-ideal diode (N <= ``devices.NEAR_IDEAL_N``, RS = 0) as an ideal
+    switch, ngspice as a Shockley junction; a row diode's drop is an offset of its row's source, and an active row
+    set that is nearly dependent amplifies it into the multiplier nodes (the 3-variable board of
+    tests/cli/test_cli_synth_board.py: 57.6 uV on row 0 -> 1.82 mV at the mirror NIC output n3_o, settled). The
+    board's row diode is a superdiode (KiCad ``U`` + ``D``), an ideal-diode controller, so the sharper model
+    describes it better, and both engines then simulate the same (ideal) element. The row-source trim and the
+    cathode ``.nodeset`` values of ``synth._nodeset`` scale with N (drop = N*Vt*ln(1 + I/IS)), so both are
+    rescaled exactly. Diodes with a Shockley model (N above the native threshold, or RS > 0) are left alone:
+    both engines already simulate them as written. A board without kept row diodes (``diodes="superdiode"``)
+    loses the trim: it compensated a junction that is no longer there (57.6 uV on row 0 of that board)."""
+    from circuitqp.devices import NEAR_IDEAL_N
+    from circuitqp.devices.diode import diode_params
+    n = ROW_DIODE_N if n is None else float(n)
+    if nl.meta.get("diode_trim") and not any(c.kind == "D" and c.role == "diode" for c in nl.components):
+        nl.meta["diode_trim"] = {}     # the row diodes were replaced (superdiodes): no junction drop to trim
+    ratio = {}
+    for c in nl.components:
+        if c.kind != "D" or c.role != "diode" or c.model not in nl.models or c.model in ratio:
+            continue
+        mtype, params = nl.models[c.model]
+        p = diode_params(params)
+        if p["N"] <= NEAR_IDEAL_N and p["RS"] == 0.0 and p["N"] > n:
+            ratio[c.model] = n / p["N"]
+            nl.models = dict(nl.models)        # (never the ideal design's dict)
+            nl.models[c.model] = (mtype, {**{k: v for k, v in params.items() if str(k).upper() != "N"}, "N": n})
+    if not ratio:
+        return nl
+    nl.meta["comments"] = {**nl.meta.get("comments", {}), "row_diodes": (
+        f"{' '.join(sorted(ratio))} with N {n:g} as on the flying board - ideal switches natively")}
+    row_diodes = [c for c in nl.components if c.kind == "D" and c.role == "diode" and c.model in ratio]
+    ns = dict(nl.meta.get("nodeset") or {})
+    for d in row_diodes:          # cathode at anode - drop (conducting at the design point): the drop scales
+        a, k = d.nodes[0], d.nodes[1]
+        if a in ns and k in ns and ns[a] - ns[k] > 0:
+            ns[k] = ns[a] - (ns[a] - ns[k]) * ratio[d.model]
+    if ns:
+        nl.meta["nodeset"] = ns
+    trim = nl.meta.get("diode_trim")
+    if trim:
+        r = set(ratio.values())
+        if len(r) == 1:           # (one row-diode model: the synthesis' DQP)
+            f = r.pop()
+            nl.meta["diode_trim"] = {k: v * f for k, v in trim.items()}
+        else:                     # several models: the trim cannot be told apart per row source; drop it
+            nl.meta["diode_trim"] = {}
+    return nl
 
 
 def add_supply(nl: Netlist) -> Netlist:
@@ -175,11 +242,13 @@ def _subckt_body(p: str, comps: list, rails: dict) -> tuple:
 
 
 def board_deck(nl: Netlist, ideal: Netlist | None = None, tran: dict | None = None,
-               opamp_include: str | None = None, opamp_subckt: str | None = None) -> str:
+               opamp_include: str | None = None, opamp_subckt: str | None = None,
+               settings: dict | None = None) -> str:
     """SPICE text of the realized board ``nl`` (from :func:`board_netlist`): op-amps as ``X`` instances of a
     ``.subckt`` (or of the vendor model ``opamp_subckt`` from ``.include opamp_include``), reference designators
     of the KiCad board of ``ideal`` (the nominal ideal array) where a part corresponds. ``tran``: ``{"step",
-    "stop"}`` in s adds a ``.tran`` card (else ``.op``)."""
+    "stop"}`` in s adds a ``.tran`` card (else ``.op``). ``settings``: {card name: comment} written as a
+    ``* setting:`` line before that card (the digipot codes and DAC codes of :func:`model_board_deck`)."""
     from circuitqp.netlist.spice import write_spice
     from circuitqp.realize import copy_netlist
     real = nl.meta.get("realization", {})
@@ -200,7 +269,7 @@ def board_deck(nl: Netlist, ideal: Netlist | None = None, tran: dict | None = No
         pins, body = _subckt_body(p, comps, rails)
         key = "\n".join(body)
         if key not in bodies:
-            name = f"CQP_{re.sub(r'[^A-Za-z0-9_]', '_', part.upper())}" + (f"_{len(bodies)}" if bodies else "")
+            name = f"CQP_{safe_name(part.upper())}" + (f"_{len(bodies)}" if bodies else "")
             bodies[key] = name
             head = (f"* op-amp macro-model {part} (circuitqp.devices.opamp): A0 {real.get('a0', 0):.4g}, "
                     f"GBW {real.get('gbw', 0):.4g} Hz, SR {real.get('slew_rate') or 0:.4g} V/s; pins "
@@ -236,20 +305,60 @@ def board_deck(nl: Netlist, ideal: Netlist | None = None, tran: dict | None = No
         out.meta["subckts"] = [f"* vendor op-amp model {vendor}, pins {' '.join(PINS)} (built-in model not written)",
                                f".include {opamp_include}"]
     text = write_spice(out, tran=tran)
-    return _annotate(text, {renames.get(k, k) if k not in insts else renames.get(k, f"X{k.upper()}"): v
-                            for k, v in notes.items()})
+    lines = {}
+    for k, v in notes.items():
+        lines.setdefault(renames.get(k, k) if k not in insts else renames.get(k, f"X{k.upper()}"), []).append(
+            "KiCad: " + _note(v))
+    for k, v in (settings or {}).items():
+        lines.setdefault(renames.get(k, k), []).append("setting: " + _note(v))
+    return _annotate(text, lines)
 
 
 def _annotate(text: str, notes: dict) -> str:
-    """Insert a ``* KiCad: ...`` comment line before each card whose name has a note."""
+    """Insert the comment lines ``notes[name]`` (a list of safe one-line texts) before the card ``name``."""
     up = {k.upper(): v for k, v in notes.items()}
     out = []
     for ln in text.splitlines():
         head = ln.split(" ", 1)[0].upper()
         if head in up and not ln.startswith(("*", ".")):
-            out.append("* KiCad: " + _note(up[head]))
+            out.extend("* " + t for t in up[head])
         out.append(ln)
     return "\n".join(out) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------ flying board
+def model_board_settings(board, prog) -> dict:
+    """{card name: one-line text} of every rheostat and DAC channel of ``board`` (a
+    :class:`circuitqp.board.model.Board`) programmed with ``prog`` (its :class:`~circuitqp.board.model.Program`):
+    rheostat ``code C of STEPS R_W r ohm R_AB r ohm R r ohm`` (R = R_W + R_AB C / STEPS, this board's drawn wiper
+    and end-to-end resistances), ``TCON open`` for code -1; DAC ``code N of 2^bits V volts``."""
+    from circuitqp.board.model import OPEN, dac_names
+    cfg = board.cfg
+    out = {}
+    for name, code in zip(board.pot_names, np.asarray(prog.codes).tolist()):
+        part = cfg.nic_pot if name.startswith("RN") else cfg.pot
+        r_w, r_ab = board.parts.r_wiper[name], board.parts.r_ab[name]
+        if code < 0:
+            out[name] = f"{part.part} rheostat {name} TCON open {OPEN!r} ohm"
+        else:
+            out[name] = (f"{part.part} rheostat {name} code {int(code)} of {part.steps} R_W {float(r_w)!r} ohm "
+                         f"R_AB {float(r_ab)!r} ohm R {r_w + r_ab * code / part.steps!r} ohm board seed {board.seed}")
+    for name, code in zip(dac_names(cfg), np.asarray(prog.dac).tolist()):
+        out[name] = (f"{cfg.dac.part} channel {name} code {int(code)} of {2 ** cfg.dac.bits} "
+                     f"{board.fw.dac_volts(float(code))!r} V")
+    return out
+
+
+def model_board_deck(board, prog, tran: dict | None = None, opamp_include: str | None = None,
+                     opamp_subckt: str | None = None) -> str:
+    """SPICE deck of the flying board ``board`` (:class:`circuitqp.board.model.Board`, its seeded part draw)
+    programmed with ``prog`` (``board.program(h, A, b)``): the circuit :meth:`Board.netlist_for` restamps, every
+    rheostat at its code (R = R_W + R_AB code / 256 with this board's drawn R_W and R_AB, 1e15 ohm when TCON
+    opens it) and every DAC channel at its code, each card preceded by a ``* setting:`` line giving the code,
+    the wiper and end-to-end resistances and the value. Runnable by ``ngspice -b`` like :func:`board_deck`."""
+    nl = board.netlist_for(prog)
+    return board_deck(nl, None, tran=tran, opamp_include=opamp_include, opamp_subckt=opamp_subckt,
+                      settings=model_board_settings(board, prog))
 
 
 # ------------------------------------------------------------------------------------------------ KiCad refs

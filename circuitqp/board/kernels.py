@@ -232,6 +232,8 @@ def secular_rank1(lam, p, q, maxit, X, Y, mu, s):
                     return 3, np.inf
                 h += w[j] / dd
         mu[i] = m
+        if 1.0 + h == 0.0:
+            return 3, np.inf
         rho[i] = 1.0 / (1.0 + h)
     for i in range(r):
         ai = mu[i].real * mu[i].real + mu[i].imag * mu[i].imag

@@ -86,18 +86,18 @@ class BoardConfig:
     the variable, so its DC headroom is near zero and a 1 % resistor error makes it unstable; -5 % restores it at
     the price of a common-mode error 2 * margin * V(c); the C_Z compensation of :meth:`reference` needs none).
 
-    The defaults are still the previous board (:meth:`previous`, ``circuitqp.realize.PREVIOUS_REFERENCE``: OPA2365,
-    1 nF across R2, box stars 30 kohm, mirror stars 20 kohm, mirror -5 %): the fast REFERENCE board
-    (:meth:`reference`, the same board as ``circuitqp.board.design.board_config()``: ADA4807, C_Z auto, box stars
-    10 kohm, mirror stars 40 kohm, no mirror margin) flies better but makes the event-driven engine fail on some
-    diode-switching steps (no consistent switch state; docs/board.md, "Which board flies")."""
+    The defaults are the fast REFERENCE board (:meth:`reference`, the same board as
+    ``circuitqp.board.design.board_config()``: ADA4807, C_Z auto, box stars 10 kohm, mirror stars 40 kohm, no
+    mirror margin); :meth:`previous` is the board until 2026-12-18 (``circuitqp.realize.PREVIOUS_REFERENCE``:
+    OPA2365, 1 nF across R2, box stars 30 kohm, mirror stars 20 kohm, mirror -5 %) (docs/board.md, "Which board
+    flies")."""
 
     ranges: tuple = (17.0, 17.0, 22.0)
     n_obstacles: int = 4
     h_design: tuple = (10.0, 10.0, 1.0, 0.01)
     v_signal: float = 1.2
-    r_box: float = 30e3
-    r_mirror: float = 20e3
+    r_box: float = 10e3
+    r_mirror: float = 40e3
     tol: float = 0.01
     nic_tol: float = 0.001
     cal_tol: float = 0.001
@@ -108,11 +108,11 @@ class BoardConfig:
     dac: DACPart = DAC7578
     adc: ADCPart = STM32F405_ADC
     diodes: str = "keep"
-    part: str = "OPA2365"
-    nic_comp: object = 1e-9
+    part: str = "ADA4807"
+    nic_comp: object = field(default_factory=_auto_comp)
     v_source_max: float = 2.2
     nic_margin_fixed: float = 0.0
-    nic_margin_mirror: float = -0.05
+    nic_margin_mirror: float = 0.0
     c_variable: float = 5e-12
     c_row: float = 5e-12
     c_nic: float = 2e-12

@@ -29,11 +29,11 @@ class Report(Command):
         p.add_argument("--workers", type=O.count, default=None, help="local workers (>= 1; default: one per core)")
         p.add_argument("--seed", type=O.seed, default=0)
         p.add_argument("--tolerance", type=pct, default=1.0, help="resistor tolerance of the main sweep (%%)")
-        p.add_argument("--nic-design", choices=sorted(NIC_DESIGNS), default="previous",
-                       help="board NIC design: 'previous' (default: OPA2365, 1 nF across R2, --nic-margin -0.01) or "
-                            "'reference' (circuitqp.realize.REFERENCE: ADA4807, auto compensation across each set "
-                            "resistor, no blanket margin; not yet stable on every sample of this array, see "
-                            "docs/report.md)")
+        p.add_argument("--nic-design", choices=sorted(NIC_DESIGNS), default="reference",
+                       help="board NIC design: 'reference' (default; circuitqp.realize.REFERENCE: ADA4807, auto "
+                            "compensation across each set resistor, no blanket margin, on an array synthesized "
+                            "inside the op-amp swing with >= 5 %% NIC headroom per row) or 'previous' (OPA2365, "
+                            "1 nF across R2, --nic-margin -0.01, the default +-2.5 V array); see docs/report.md")
         p.add_argument("--nic-margin", type=O.finite, default=None,
                        help="DC-sweep NIC conductance margin (fraction; < 0: NICs stronger than the stars). Default: "
                             "the --nic-design's (0 for reference, -0.01 for previous)")

@@ -1,7 +1,7 @@
 """``circuitqp solve PROBLEM [--engine ideal|native|ngspice] [--json]``: the circuit's answer, its certificate and
 the reference. Exit 4 when the answer fails its certificate (condition and row on stderr).
 
-``--rounds K [--rho R] [--board-seed S --tolerance PCT] [--accelerate anderson|none]``: hybrid iterative refinement (:func:`circuitqp.refine.refine`,
+``--rounds K [--rho R] [--board-seed S --tolerance PCT] [--accelerate auto|krylov|anderson|none]``: hybrid iterative refinement (:func:`circuitqp.refine.refine`,
 docs/refinement.md) on one fixed circuit: round 0 as the one-shot solve, then K rounds that change only the row
 sources (DAC values); a singular H is realized as H + rho I and the rounds are proximal steps. ``--json`` lists
 every round (rel_error, certificate, scale, modelled DAC + settling + ADC time); the last round's certificate
@@ -35,9 +35,12 @@ class Solve(Command):
         g.add_argument("--board-seed", type=O.seed, default=None, help="draw the board's part values once")
         g.add_argument("--tolerance", type=O.number(0.0, 50.0, unit="%"), default=0.0,
                        help="resistor tolerance of the drawn board (%%)")
-        g.add_argument("--accelerate", choices=["anderson", "none"], default=None,
-                       help="combine the rounds of one diode state by a tiny least-squares (Krylov/Anderson, "
-                            "default) or take each round's correction alone (none)")
+        g.add_argument("--accelerate", choices=["auto", "krylov", "anderson", "none"], default=None,
+                       help="combine the rounds of one diode state: krylov (exact digital residuals, flexible "
+                            "GMRES), anderson (the board's predicted corrections), auto (default: krylov for "
+                            "a positive definite H on the ideal/native engine, anderson for a singular H's "
+                            "proximal rounds and for ngspice), or "
+                            "take each round's correction alone (none)")
         p.add_argument("--json", action="store_true", help="print the result (with its certificate) as JSON")
         O.add_timeout(p, 60.0)
         O.add_synth_options(p)
@@ -96,7 +99,7 @@ class Solve(Command):
         board = board_variations(args.tolerance) if (args.tolerance or args.board_seed is not None) else None
         res = refine(load_problem(args.problem), engine=args.engine, rounds=args.rounds, rho=args.rho, board=board,
                      board_seed=args.board_seed, timeout=args.timeout, config=kw["config"], hessian=args.hessian,
-                     accelerate=args.accelerate or "anderson")
+                     accelerate=args.accelerate or "auto")
         last = res.rounds[-1]
         if args.json:
             print(json.dumps(res.as_dict()))

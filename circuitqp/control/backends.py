@@ -87,7 +87,7 @@ class ExactBackend(QPBackend):
         if st == 2:
             raise SimulationError("fast QP solver hit its iteration limit")
         return BackendResult(x=z, latency_s=self.latency_s,
-                             info={"status": "infeasible" if st == 1 else "optimal",
+                             info={"status": "infeasible" if st == 1 else "optimal", "lam": lam,
                                    "wall_s": time.perf_counter() - t0})
 
 
@@ -257,7 +257,9 @@ class AnalogModelBackend(QPBackend):
         and AR(1)-correlated residuals; ``terms`` picks them (subset of ``errormodel.TERMS``; "iid" = the
         unstructured bias + gain x_ref + N(0, cov) per step, also the behaviour for a model without structure).
         ``outputs``: the model's 3 mu_qp outputs; latency = its settling-time p95 unless ``latency_s``;
-        ``check_tol``: the MCU's answer check (class docstring)."""
+        ``check_tol``: the MCU's answer check (class docstring). A per-active-set model
+        (:func:`circuitqp.errormodel.fit_set_error_model`) perturbs all four variables, delta too, by the map of
+        the exact answer's active set and multipliers (:class:`circuitqp.errormodel.SetSampler`)."""
         from circuitqp.errormodel import ErrorModel
         src = None
         if not isinstance(model, ErrorModel):
@@ -280,7 +282,15 @@ class AnalogModelBackend(QPBackend):
         t0 = time.perf_counter()
         r = self._exact.solve(qp)
         x = r.x.copy()
-        if self._sampler is not None:
+        if self._sampler is not None and hasattr(self._sampler, "draw4"):
+            # per-active-set model: the error of all 4 variables (delta too) from the exact answer's active set
+            from circuitqp.errormodel import active_key
+            _h, _f, A, b, lb, ub = _dense(qp)
+            e4 = (self._sampler.draw4(x, active_key(A, b, lb, ub, x), r.info.get("lam"))
+                  if r.info.get("status") == "optimal" else np.zeros(4))
+            x[3:4] += e4[3:4]
+            err = e4[:3]
+        elif self._sampler is not None:
             err = self._sampler.draw(x[:3])
         else:
             z = self._rng.standard_normal(3)

@@ -15,6 +15,31 @@ from circuitqp.errors import InputError
 COMPARE = ((100.0, "digital"), (1000.0, "analog-model"))
 #: Backends that take ``--rounds`` K > 0.
 ROUND_BACKENDS = ("analog-model", "analog-circuit")
+#: Board designs a board flight can name (``fly_board(config=NAME)``, ``tools/bench_mav.py --board NAME``):
+#: "default" = ``BoardConfig()`` (whatever the board model's default is), "previous" = ``BoardConfig.previous()``
+#: (``realize.PREVIOUS_REFERENCE``: OPA2365, 1 nF across R2), "reference" = ``BoardConfig.reference()``
+#: (``realize.REFERENCE``: ADA4807, C_Z auto across each set resistor).
+BOARD_PRESETS = ("default", "previous", "reference")
+
+
+def board_config(config=None) -> tuple:
+    """(name, ``circuitqp.board.model.BoardConfig``) of a board design: None or "default" -> ``BoardConfig()``,
+    "previous" / "reference" -> that preset, a BoardConfig passes through (name "custom", or the preset's name
+    when it equals one). Unknown names raise InputError listing :data:`BOARD_PRESETS`."""
+    from circuitqp.board.model import BoardConfig
+    if config is None or isinstance(config, str):
+        name = "default" if config is None else config
+        makers = {"default": BoardConfig, "previous": BoardConfig.previous, "reference": BoardConfig.reference}
+        if name not in makers:
+            raise InputError(f"--board {config!r}: use one of {', '.join(BOARD_PRESETS)}")
+        return name, makers[name]()
+    if not isinstance(config, BoardConfig):
+        raise InputError(f"board config {type(config).__name__}: need a BoardConfig or one of "
+                         f"{', '.join(BOARD_PRESETS)}")
+    for name in ("previous", "reference"):
+        if config == board_config(name)[1]:
+            return name, config
+    return "custom", config
 
 
 class _RoundStats:
@@ -86,9 +111,15 @@ def fly(rate: float, backend: str, duration: float | None = None, seed: int = 0,
     else:
         be = make_backend(backend, ranges=bnd.mu_max - bnd.mu_min, sigma_pct=sigma_pct, bias_pct=bias_pct,
                           seed=seed, n_obstacles=sc.obstacles.shape[0])
-    tm = TimingModel(n_obstacles=sc.obstacles.shape[0],
-                     extra_latency_s=getattr(be, "latency_s", 0.0) if backend != "digital" else 0.0,
-                     refine_rounds=rounds)
+    if error_model is not None and float(getattr(be, "latency_s", 0.0) or 0.0) > 0:
+        # the fitted model's latency IS the simulated settling (p95 of the report's dynamic samples): it replaces
+        # the timing model's calibrated settle term instead of adding to it (settling counted once); a model
+        # without one (report run with --settling-samples 0) keeps the calibrated term
+        tm = TimingModel(n_obstacles=sc.obstacles.shape[0], settle_s=float(be.latency_s), refine_rounds=rounds)
+    else:
+        tm = TimingModel(n_obstacles=sc.obstacles.shape[0],
+                         extra_latency_s=getattr(be, "latency_s", 0.0) if backend != "digital" else 0.0,
+                         refine_rounds=rounds)
     if budget_ms is not None:
         if not (budget_ms >= 0 and math.isfinite(budget_ms)):
             raise InputError(f"--budget-ms {budget_ms!r}: must be >= 0")

@@ -34,7 +34,9 @@ at t_k + budget. A loop period shorter than the budget is refused (InputError wi
 The board's own budget (datasheet interface times of its parts + its simulated settling, Table I from the board:
 :func:`interface_times`, :func:`hybrid_budget`, :func:`table_i_board`, :func:`table_i_from_board`) lives here too;
 :mod:`circuitqp.control.board_timing` re-exports it under its old names (this module imports nothing from that one,
-so the two no longer form an import cycle).
+so the two no longer form an import cycle). Given a flight's per-step ``pots_written`` (rheostats whose code
+changed, ``circuitqp.control.fleet.fly_board``), each step's SPI time counts its own writes and Table I is the
+quantile of the per-step times; without it every rheostat is written every step (the worst case).
 """
 from __future__ import annotations
 
@@ -278,13 +280,17 @@ def interface_times(cfg=None, mcu: MCU | None = None, read_vars: int = 3) -> Int
     return InterfaceTimes(arith, params, per_pot, dac, adc, len(pot_names(cfg)))
 
 
-def hybrid_budget(settling_s, cfg=None, quantile: float = 0.95, pots_written: int | None = None,
-                  rounds: int = 0) -> dict:
+def hybrid_budget(settling_s, cfg=None, quantile: float = 0.95, pots_written=None, rounds: int = 0) -> dict:
     """Breakdown [s] of the board's hybrid step from simulated settling times ``settling_s`` (array of s;
     None/NaN entries = did not settle, counted as +inf so they push the quantile up): arithmetic, circuit_params,
-    digipot, dac, settle (the ``quantile`` of the settling times), adc, total. ``rounds`` K > 0 extra refinement
-    rounds add K x (dac + settle + adc + residual arithmetic) as ``round_*`` entries (no digipot writes: the
-    codes do not change between rounds)."""
+    digipot, dac, settle, adc, total. ``rounds`` K > 0 extra refinement rounds add K x (dac + settle + adc +
+    residual arithmetic) as ``round_*`` entries (no digipot writes: the codes do not change between rounds).
+
+    ``pots_written``: None = every rheostat written every step (the worst case) and ``settle`` = the ``quantile``
+    of the settling times; an int = that many rheostats per step; an array (one count per entry of
+    ``settling_s``, e.g. a flight's ``pots_written``: the rheostats whose code changed) = the step times
+    t_k = interface(n_k) + settle_k (+ rounds) are formed per step and the breakdown is that of the step at the
+    ``quantile`` of t_k (``quantile_step``: its index; ``pots_written``: its count)."""
     if not 0 < quantile <= 1:
         raise InputError(f"quantile {quantile!r}: must be in (0, 1]")
     if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 0:
@@ -294,19 +300,46 @@ def hybrid_budget(settling_s, cfg=None, quantile: float = 0.95, pots_written: in
         raise InputError("hybrid_budget: no settling times given")
     ts = np.where(np.isnan(ts), np.inf, ts)
     it = interface_times(cfg)
-    n = it.n_pots if pots_written is None else int(pots_written)
-    settle = float(np.quantile(ts, quantile, method="higher"))
-    parts = {"arithmetic": it.arithmetic, "circuit_params": it.circuit_params,
-             "digipot": n * it.digipot_per_write, "dac": it.dac, "settle": settle, "adc": it.adc}
+    per_step = pots_written is not None and np.ndim(pots_written) > 0
+    if per_step:
+        n_k = np.asarray(pots_written)
+        if n_k.shape != ts.shape or not np.all(np.isfinite(n_k.astype(float))) or np.any(n_k < 0) \
+                or np.any(n_k != np.round(n_k)):
+            raise InputError(f"pots_written: need one integer count >= 0 per settling time ({ts.size}), got shape "
+                             f"{n_k.shape}")
+        n_k = n_k.astype(int)
+    else:
+        n = it.n_pots if pots_written is None else int(pots_written)
+        if n < 0:
+            raise InputError(f"pots_written {pots_written!r}: must be >= 0")
+        n_k = np.full(ts.size, n)
+    extra = {}
     if rounds:
         from circuitqp.board.model import BoardConfig
         c = cfg or BoardConfig()
         mcu = MCU()
         ops = refine_round_ops(c.n_rows, 4)
-        parts.update(round_dac=rounds * it.dac, round_settle=rounds * settle, round_adc=rounds * it.adc,
-                     round_arithmetic=rounds * (ops["mac"] * mcu.cycles_mac + ops["div"] * mcu.cycles_div)
-                     / mcu.f_clk)
+        extra = {"dac": rounds * it.dac, "adc": rounds * it.adc,
+                 "arithmetic": rounds * (ops["mac"] * mcu.cycles_mac + ops["div"] * mcu.cycles_div) / mcu.f_clk}
+    if per_step:
+        with np.errstate(invalid="ignore"):
+            tot = (it.arithmetic + it.circuit_params + n_k * it.digipot_per_write + it.dac + it.adc + ts
+                   + sum(extra.values()) + rounds * ts)
+        order = np.argsort(tot, kind="stable")
+        k = int(order[int(np.ceil(quantile * (ts.size - 1)))])
+        settle, n = float(ts[k]), int(n_k[k])
+    else:
+        k = None
+        settle, n = float(np.quantile(ts, quantile, method="higher")), int(n_k[0])
+    parts = {"arithmetic": it.arithmetic, "circuit_params": it.circuit_params,
+             "digipot": n * it.digipot_per_write, "dac": it.dac, "settle": settle, "adc": it.adc}
+    if rounds:
+        parts.update(round_dac=extra["dac"], round_settle=rounds * settle, round_adc=extra["adc"],
+                     round_arithmetic=extra["arithmetic"])
     parts["total"] = sum(parts.values())
+    if per_step:
+        parts["quantile_step"] = k
+        parts["pots_written"] = n
     return parts
 
 
@@ -318,21 +351,26 @@ def highest_safe_rate(budget: dict, rates=STANDARD_RATES_HZ) -> float | None:
     return None
 
 
-def table_i_board(settling_s, cfg=None, quantile: float = 0.95, rounds: int = 0) -> dict:
+def table_i_board(settling_s, cfg=None, quantile: float = 0.95, rounds: int = 0, pots_written=None) -> dict:
     """Table I's hybrid row from the board simulation: time [ms], loop rate [Hz], max rate, breakdown [ms],
-    the paper's 0.6 ms for comparison (``rounds``: extra refinement rounds, :func:`hybrid_budget`)."""
-    b = hybrid_budget(settling_s, cfg, quantile, rounds=rounds)
+    the paper's 0.6 ms for comparison (``rounds``: extra refinement rounds; ``pots_written``: rheostats written
+    per step, None = all every step: :func:`hybrid_budget`)."""
+    b = hybrid_budget(settling_s, cfg, quantile, pots_written=pots_written, rounds=rounds)
+    idx = {k: b.pop(k) for k in ("quantile_step", "pots_written") if k in b}
     fin = bool(np.isfinite(b["total"]))
     return {"method": "Hybrid (board simulation)", "time_ms": b["total"] * 1e3 if fin else None,
             "loop_hz": highest_safe_rate(b), "max_hz": 1.0 / b["total"] if fin else 0.0,
-            "breakdown_ms": {k: (v * 1e3 if np.isfinite(v) else None) for k, v in b.items()},
+            "breakdown_ms": {k: (v * 1e3 if np.isfinite(v) else None) for k, v in b.items()}, **idx,
             "paper_ms": PAPER_HYBRID_S * 1e3, "quantile": quantile, "rounds": int(rounds),
             "note": None if fin else "the settling quantile did not settle within the sample instant"}
 
 
-def table_i_from_board(settling_s, config=None, quantile: float = 0.95, rounds: int = 0) -> dict:
+def table_i_from_board(settling_s, config=None, quantile: float = 0.95, rounds: int = 0, pots_written=None) -> dict:
     """Table I's hybrid row from a board simulation: ``settling_s`` (array of s, None/NaN = not settled) of the
     board (``circuitqp.board``, e.g. the per-step settling times of a flight), ``config`` its BoardConfig;
-    time [ms] = arithmetic + circuit parameters + digipot SPI + DAC I2C + the settling ``quantile`` + ADC (+ the
-    ``rounds`` extra refinement rounds), the loop rate it supports and the paper's 0.6 ms (:func:`table_i_board`)."""
-    return table_i_board(settling_s, config, quantile, rounds=rounds)
+    time [ms] = arithmetic + circuit parameters + digipot SPI + DAC I2C + the settling + ADC (+ the ``rounds``
+    extra refinement rounds), the loop rate it supports and the paper's 0.6 ms (:func:`table_i_board`).
+    ``pots_written`` (one count per step, e.g. a flight's: the rheostats whose code changed): the SPI time of
+    each step counts its own writes and the row is the ``quantile`` of the per-step times; None: all rheostats
+    every step plus the settling ``quantile``."""
+    return table_i_board(settling_s, config, quantile, rounds=rounds, pots_written=pots_written)

@@ -133,6 +133,156 @@ def fly_model(model, flight_seed: int, duration: float = 20.0, rate_hz: float = 
     return _fly(be, "model", flight_seed, duration, rate_hz, budget_s)
 
 
+# ------------------------------------------------------------------------------------------------ calibration
+#: Part seed of the first calibration board: the per-active-set model is fitted on boards S_cal .. S_cal + N - 1,
+#: disjoint from the validated boards (seeds 0 .. 999), from their answers to the reference QP sequence.
+CAL_SEED = 1000
+
+
+class _Recorder:
+    """QP backend wrapper recording each step's FilterData numbers (copies) while ``inner`` flies."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.latency_s = inner, inner.name, getattr(inner, "latency_s", 0.0)
+        self.qps = []
+
+    def solve(self, qp):
+        self.qps.append((qp.h.copy(), qp.A.copy(), qp.b.copy(), qp.lb.copy(), qp.ub.copy(), qp.mu_d.copy()))
+        return self.inner.solve(qp)
+
+    def describe(self):
+        return self.inner.describe()
+
+
+def reference_qps(duration: float = 20.0, rate_hz: float = 1000.0, budget_s: float | None = None) -> list:
+    """The QP sequence of the Fig. 5 flight with the exact solver in the loop (deterministic): a list of
+    :class:`circuitqp.control.qp_builder.FilterData`, one per control step. It is the input of the calibration
+    boards (:func:`replay_board`), so the error model is fitted from circuit answers, not from the flights it is
+    validated against."""
+    from circuitqp.control.backends import ExactBackend
+    from circuitqp.control.qp_builder import FilterData
+    from circuitqp.control.scenario import fig5_scenario, simulate
+    sc = fig5_scenario(duration=duration)
+    rec = _Recorder(ExactBackend())
+    budget = default_budget(rate_hz, sc.obstacles.shape[0]) if budget_s is None else float(budget_s)
+    simulate(sc, rate_hz, rec, budget)
+    return [FilterData(h, A, b, lb, ub, mu) for h, A, b, lb, ub, mu in rec.qps]
+
+
+def replay_board(board_seed: int, qps, sample_s: float = 5e-4, skip_inactive: bool = True) -> dict:
+    """Board ``board_seed`` (``analog-circuit``, :class:`circuitqp.control.backends.BoardCircuitBackend`) answers
+    the QP sequence ``qps`` (:func:`reference_qps`) in order, open loop: each step is programmed and its transient
+    runs from the previous step's state until settled or the ADC sample, as in flight. Returns {"seed", "err"
+    (M, 4) = board answer - exact answer of [mu_qp, delta] (NaN where the exact QP is infeasible), "x_exact" (M, 4),
+    "keys" (M,) the exact answer's :func:`circuitqp.errormodel.active_key`, "features" (M, p + 8) its multipliers
+    (rows, upper, lower bounds; NaN where infeasible), "rejected" (M,) bool: the MCU's check
+    rejected the board's answer, "board_steps", "wall_s"}. ``skip_inactive``: a step whose exact answer is 0 (the filter
+    does not act: mu_qp = 0, delta = 0), like the step before it, is not sent to the board and gets error 0, which
+    is what the board answers there (both nets of every output read the same ADC code;
+    ``tests/control/test_validate_setmodel.py`` checks it on a replay without skipping); the next active step then
+    starts from the state the board had at the last step it answered."""
+    from circuitqp.control.backends import BoardCircuitBackend, ExactBackend
+    from circuitqp.errormodel import active_key
+    be = BoardCircuitBackend(board_seed=board_seed, sample_s=sample_s)
+    ex = ExactBackend()
+    t0 = time.perf_counter()
+    M = len(qps)
+    E = np.full((M, 4), np.nan)
+    XE = np.zeros((M, 4))
+    keys, rej = [], np.zeros(M, bool)
+    feats = None
+    prev_inactive = False
+    sent = 0
+    for i, q in enumerate(qps):
+        e = ex.solve(q)
+        XE[i] = e.x[:4]
+        if feats is None:
+            feats = np.full((M, np.asarray(e.info["lam"]).size), np.nan)
+        if e.info["status"] == "optimal":
+            feats[i] = e.info["lam"]
+        key = active_key(q.A, q.b, q.lb, q.ub, e.x) if e.info["status"] == "optimal" else "infeasible"
+        inactive = e.info["status"] == "optimal" and not np.any(np.abs(e.x[:4]) > 1e-12)
+        if skip_inactive and inactive and prev_inactive:
+            E[i] = 0.0
+            keys.append(key)
+            continue
+        prev_inactive = inactive
+        r = be.solve(q)
+        sent += 1
+        if e.info["status"] == "optimal":
+            E[i] = np.asarray(r.x[:4], float) - e.x[:4]
+            keys.append(key)
+            rej[i] = r.info.get("status") != "optimal"
+        else:
+            keys.append("infeasible")
+    return {"seed": int(board_seed), "err": E, "x_exact": XE, "keys": np.array(keys), "rejected": rej,
+            "features": np.zeros((M, 0)) if feats is None else feats, "board_steps": sent,
+            "wall_s": time.perf_counter() - t0}
+
+
+def adc_step(config=None) -> np.ndarray:
+    """The board's readout grid (4,) [units of mu_qp, delta]: every output is the difference of two ADC nets, so
+    its answers are multiples of lsb / (2 k_j) (``config``: default ``BoardConfig()``)."""
+    from circuitqp.board.model import BoardConfig
+    c = config or BoardConfig()
+    return c.adc.lsb / (2.0 * c.k)
+
+
+def design_tag(config=None) -> str:
+    """Short fingerprint (8 hex digits) of the board design ``config`` (default ``BoardConfig()``, the flying
+    board), part of every cache file name: flights of another design are never reused."""
+    import hashlib
+    from circuitqp.board.model import BoardConfig
+    return hashlib.sha256(repr(config or BoardConfig()).encode()).hexdigest()[:8]
+
+
+def design_name(config=None) -> str:
+    """"previous" / "reference" when ``config`` (default ``BoardConfig()``) equals that named design, else
+    "custom"."""
+    from circuitqp.board.model import BoardConfig
+    c = config or BoardConfig()
+    if repr(c) == repr(BoardConfig.previous()):
+        return "previous"
+    if repr(c) == repr(BoardConfig.reference()):
+        return "reference"
+    return "custom"
+
+
+def _multipliers(qps) -> np.ndarray:
+    """(M, p + 8) multipliers of the exact answers of ``qps`` (NaN where infeasible)."""
+    from circuitqp.control.backends import ExactBackend
+    ex = ExactBackend()
+    rows = []
+    for q in qps:
+        e = ex.solve(q)
+        lam = np.asarray(e.info["lam"], float)
+        rows.append(lam if e.info["status"] == "optimal" else np.full(lam.size, np.nan))
+    return np.array(rows)
+
+
+def _replay_cached(board_seed, duration, rate_hz, cache):
+    """replay_board on the reference QP sequence of (duration, rate_hz), recorded in / resumed from ``cache``."""
+    import os
+    p = None
+    if cache is not None:
+        p = os.path.join(cache, f"replay_b{int(board_seed)}_{duration:g}s_{rate_hz:g}hz_{design_tag()}.npz")
+        if os.path.isfile(p):
+            with np.load(p, allow_pickle=False) as z:
+                return {"seed": int(z["seed"]), "err": np.array(z["err"]), "x_exact": np.array(z["x_exact"]),
+                        "keys": np.array(z["keys"]).astype(str), "rejected": np.array(z["rejected"]),
+                        "board_steps": int(z["board_steps"]), "wall_s": float(z["wall_s"]), "cached": True,
+                        "features": np.array(z["features"]) if "features" in z.files else
+                        _multipliers(reference_qps(duration, rate_hz))}
+    f = replay_board(board_seed, reference_qps(duration, rate_hz))
+    if p is not None:
+        import io
+        from circuitqp.fileio import atomic_write_many
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in f.items()})
+        atomic_write_many({p: buf.getvalue()})
+    return f
+
+
 # ------------------------------------------------------------------------------------------------ statistics
 def autocorr(err, lags=LAGS) -> np.ndarray:
     """Autocorrelation (len(lags), 3) of each output's error series err (M, 3) over control steps (NaN steps
@@ -237,6 +387,10 @@ def compare(circuit: list, model: list, ranges=None, tol: dict | None = None) ->
 #: The model variants flown, each a set of :data:`circuitqp.errormodel.TERMS` ("iid": the unstructured per-step
 #: model of the same flight data), in the order the terms are added; the first that passes is what is needed.
 VARIANTS = (("iid",), ("state",), ("state", "board"), ("state", "board", "ar1"), ("state", "board", "ar1", "sat"))
+#: The per-active-set model's variants (:data:`circuitqp.errormodel.SET_TERMS`), fitted from the calibration boards'
+#: answers to the reference QP sequence (:func:`replay_board`), never from the validated flights; the first that
+#: passes is what is needed (``summary["needed"]``).
+SET_VARIANTS = (("set",), ("set", "board"), ("set", "board", "adc"), ("set", "board", "adc", "ar1"))
 SCHEDULERS = ("processes", "threads", "synchronous", "inline")
 
 
@@ -272,7 +426,7 @@ _ARRAYS = ("err", "x_exact", "settling_s", "t", "barrier_min")
 def cache_path(cache: str, board_seed: int, duration: float, rate_hz: float) -> str:
     """File of one cached circuit flight in folder ``cache``."""
     import os
-    return os.path.join(cache, f"circuit_b{int(board_seed)}_{duration:g}s_{rate_hz:g}hz.npz")
+    return os.path.join(cache, f"circuit_b{int(board_seed)}_{duration:g}s_{rate_hz:g}hz_{design_tag()}.npz")
 
 
 def save_flight(path: str, f: dict) -> None:
@@ -328,7 +482,8 @@ def _ranges():
 def validate_model(boards: int, seed: int = 0, duration: float = 20.0, out: str | None = None,
                    rate_hz: float = 1000.0, error_model: str | None = None, scheduler: str = "processes",
                    workers: int = 2, variants=VARIANTS, command: str | None = None,
-                   cache: str | None = None) -> dict:
+                   cache: str | None = None, calibration_boards: int = 10, calibration_seed: int = CAL_SEED,
+                   set_variants=SET_VARIANTS) -> dict:
     """Fly ``boards`` boards (part seeds seed .. seed + boards - 1, ``analog-circuit``) and, for each model
     variant of ``variants``, the error model fitted on the OTHER boards' flights (leave-one-out,
     :func:`circuitqp.errormodel.fit_flight_error_model`) with flight seed seed + i; with ``error_model`` (a JSON
@@ -337,13 +492,28 @@ def validate_model(boards: int, seed: int = 0, duration: float = 20.0, out: str 
     error_model.json (fitted on all boards), barrier_margin.png — all or nothing. ``cache``: a folder where each
     circuit flight is recorded as it finishes (:func:`save_flight`) and from which a re-run resumes (the flights
     are deterministic in board seed, duration and rate; ``summary["cached_flights"]`` counts the reused ones).
-    Returns the summary."""
-    from circuitqp.errormodel import ErrorModel, fit_flight_error_model
+    The per-active-set model (``set_variants``, :func:`circuitqp.errormodel.fit_set_error_model`) is fitted from
+    ``calibration_boards`` other boards (part seeds ``calibration_seed`` ..) answering the QP sequence of the
+    exact-solver flight (:func:`replay_board`), not from any validated flight; it is the model written as
+    DIR/error_model.json, and the first of its variants that passes is ``summary["needed"]`` (the flight-fitted
+    ladder's is ``summary["needed_flight_fitted"]``). Returns the summary."""
+    from circuitqp.errormodel import ErrorModel, fit_flight_error_model, fit_set_error_model
     check_args(boards, seed, duration, rate_hz, min_boards=2)
     if scheduler not in SCHEDULERS:
         raise ValidateError(f"--scheduler {scheduler!r}: use one of {', '.join(SCHEDULERS)}")
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValidateError(f"--workers {workers!r}: need an integer >= 1")
+    if set_variants and (isinstance(calibration_boards, bool) or not isinstance(calibration_boards, (int, np.integer))
+                         or calibration_boards < 2):
+        raise ValidateError(f"--calibration-boards {calibration_boards!r}: need an integer >= 2")
+    if isinstance(calibration_seed, bool) or not isinstance(calibration_seed, (int, np.integer)) or \
+            calibration_seed < 0 or calibration_seed < seed + boards and calibration_seed + calibration_boards > seed:
+        raise ValidateError(f"--calibration-seed {calibration_seed!r}: need an integer >= 0 whose boards "
+                            f"({calibration_boards}) do not overlap the validated boards {seed}..{seed + boards - 1}")
+    from circuitqp.errormodel import SET_TERMS
+    for v in set_variants:
+        if "set" not in v or any(t not in SET_TERMS for t in v):
+            raise ValidateError(f"set variant {v!r}: terms must be 'set' plus a subset of {SET_TERMS}")
     from circuitqp.errormodel import TERMS
     for v in variants:
         if tuple(v) != ("iid",) and any(t not in TERMS for t in v):
@@ -374,31 +544,52 @@ def validate_model(boards: int, seed: int = 0, duration: float = 20.0, out: str 
         terms = "iid" if tuple(v) == ("iid",) else tuple(v)
         jobs = [(loo[i], s, duration, rate_hz, terms, circuit[i]["budget_s"]) for i, s in enumerate(seeds)]
         models[variant_name(v)] = _compute(_fly_variant, jobs, scheduler, workers)
+    cal_seeds = [int(calibration_seed) + i for i in range(calibration_boards)] if set_variants else []
+    t1 = time.perf_counter()
+    cal = _compute(_replay_cached, [(s, duration, rate_hz, cache) for s in cal_seeds], scheduler, workers)
+    t_cal = time.perf_counter() - t1
+    set_model = None
+    if cal:
+        set_model = fit_set_error_model(cal, out_range=ranges, adc_step=adc_step(), provenance={
+            "calibration_boards": cal_seeds, "duration_s": duration, "rate_hz": rate_hz, "command": command,
+            "design": design_name(), "design_tag": design_tag(),
+            "source": "calibration boards' answers to the exact-solver flight's QP sequence (replay_board)"})
+    for v in set_variants:
+        jobs = [(set_model, s, duration, rate_hz, tuple(v), circuit[i]["budget_s"]) for i, s in enumerate(seeds)]
+        models[variant_name(v)] = _compute(_fly_variant, jobs, scheduler, workers)
     if error_model is not None:
         models["report"] = _compute(_fly_given, [(str(error_model), s, duration, rate_hz, circuit[i]["budget_s"])
                                                  for i, s in enumerate(seeds)], scheduler, workers)
     comps = {k: compare(circuit, m, ranges) for k, m in models.items()}
     ladder = [variant_name(v) for v in variants]
-    needed = next((k for k in ladder if comps[k]["ok"]), None)
+    set_ladder = [variant_name(v) for v in set_variants]
+    needed_flight = next((k for k in ladder if comps[k]["ok"]), None)
+    needed = next((k for k in set_ladder if comps[k]["ok"]), None)
     full = fit_flight_error_model(circuit, out_range=ranges,
                                   provenance={"boards": seeds, "duration_s": duration, "rate_hz": rate_hz,
                                               "command": command})
     st = np.concatenate([f["settling_s"] for f in circuit])
     summary = {"boards": boards, "seed": seed, "board_seeds": seeds, "duration_s": duration, "rate_hz": rate_hz,
                "budget_s": circuit[0]["budget_s"], "ranges": ranges, "tolerance": TOL, "lags": list(LAGS),
-               "variants": ladder + (["report"] if error_model is not None else []),
+               "variants": ladder + set_ladder + (["report"] if error_model is not None else []),
+               "flight_fitted_variants": ladder, "set_variants": set_ladder,
+               "needed_flight_fitted": needed_flight, "calibration_seeds": cal_seeds,
+               "calibration_wall_s": t_cal, "cached_replays": sum(bool(f.get("cached")) for f in cal),
+               "calibration_rejected": [int(np.sum(f["rejected"])) for f in cal],
+               "design": design_name(), "design_tag": design_tag(),
+               "set_model": None if set_model is None else set_model.structure,
                "comparison": {k: {"ok": c["ok"], "distribution": c["distribution"]} for k, c in comps.items()},
                "needed": needed, "error_model_given": None if error_model is None else str(error_model),
                "fitted_model": full.structure, "circuit_wall_s": t_circ, "wall_s": time.perf_counter() - t0,
                "settling": _settle_stats(st), "command": command,
                "cached_flights": sum(bool(f.get("cached")) for f in circuit),
                "circuit_flight_wall_s": [float(f["wall_s"]) for f in circuit]}
-    per = [{"board": s, "circuit": comps[ladder[-1]]["per_board"][i]["circuit"],
+    per = [{"board": s, "circuit": comps[(ladder or set_ladder)[-1]]["per_board"][i]["circuit"],
             **{k: comps[k]["per_board"][i]["model"] for k in comps}} for i, s in enumerate(seeds)]
     summary["per_board"] = per
     summary["table_i"] = table_i(circuit)
     if out is not None:
-        write_outputs(out, summary, circuit, models, full)
+        write_outputs(out, summary, circuit, models, set_model if set_model is not None else full)
     summary["_flights"] = {"circuit": circuit, "models": models}     # in-memory only (not written)
     return summary
 
@@ -445,7 +636,8 @@ def _json(o):
 
 def write_outputs(out: str, summary: dict, circuit: list, models: dict, full_model) -> list:
     """Write DIR (replaced as a whole, :func:`circuitqp.fileio.atomic_replace_dir`): report.md, summary.json,
-    error_model.json, barrier_margin.png."""
+    error_model.json (``full_model``: the per-active-set model when one was fitted; the flight-fitted structure is
+    ``summary["fitted_model"]``), barrier_margin.png."""
     import json
     from circuitqp.fileio import atomic_replace_dir
     files = {"summary.json": json.dumps(summary, indent=1, default=_json) + "\n",
@@ -453,6 +645,18 @@ def write_outputs(out: str, summary: dict, circuit: list, models: dict, full_mod
              "barrier_margin.png": plot_png(circuit, models, summary),
              "report.md": markdown(summary, "barrier_margin.png")}
     return atomic_replace_dir(out, files)
+
+
+def _main_variant(summary: dict) -> str:
+    """The variant shown in the plot and the per-board table: the first per-active-set variant that passes
+    (``summary["needed"]``), else the full per-active-set model when flown, else the last flight-fitted variant."""
+    if summary.get("needed") and summary["needed"] in summary.get("variants", [summary["needed"]]):
+        return summary["needed"]
+    sv = summary.get("set_variants") or []
+    if sv:
+        return sv[-1]
+    fv = summary.get("flight_fitted_variants") or summary["variants"]
+    return fv[-1] if fv else summary["variants"][-1]
 
 
 def plot_png(circuit: list, models: dict, summary: dict) -> bytes:
@@ -463,8 +667,7 @@ def plot_png(circuit: list, models: dict, summary: dict) -> bytes:
     import matplotlib.pyplot as plt
     from circuitqp.fileio import figure_png
     from circuitqp.names import safe_text
-    key = summary["variants"][len(VARIANTS) - 1] if len(summary["variants"]) >= len(VARIANTS) else \
-        summary["variants"][-1]
+    key = _main_variant(summary)
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 6.5))
     for i, f in enumerate(circuit):
         ax.plot(f["t"], f["barrier_min"], color="tab:blue", lw=0.6, alpha=0.6, label="circuit" if i == 0 else None)
@@ -510,7 +713,13 @@ def markdown(summary: dict, plot: str) -> str:
               f"|mean difference| <= {s['tolerance']['spread_factor']:g} x the larger seed-to-seed standard "
               f"deviation; mu_qp error RMS: median ratio model/circuit in {s['tolerance']['err_rms_ratio']}; error "
               f"autocorrelation at lags {s['lags']} steps: |mean difference| <= {s['tolerance']['autocorr_abs']:g}.",
-              "", f"**Terms needed: {s['needed'] or 'none of the variants passes'}**", "",
+              "", f"Board design: `BoardConfig()` = **{s.get('design', 'n/a')}** (tag {s.get('design_tag', 'n/a')}).",
+              "", "Per-active-set variants (`set...`): fitted from the answers of calibration boards "
+              f"{_seed_range(s.get('calibration_seeds'))} (disjoint from the validated boards) to the QP sequence of "
+              "the exact-solver flight, open loop (`replay_board`); no validated flight enters them. Flight-fitted "
+              "variants (`iid` .. `state+board+ar1+sat`): leave-one-out fits of the other validated boards' flights.",
+              "", f"**Terms needed (per-active-set model): {s['needed'] or 'none of the variants passes'}**; "
+              f"flight-fitted ladder: {s.get('needed_flight_fitted') or 'none passes'}", "",
               "| criterion | circuit | " + " | ".join(s["variants"]) + " |",
               "|---|---|" + "---|" * len(s["variants"])]
     comp = s["comparison"]
@@ -535,8 +744,8 @@ def markdown(summary: dict, plot: str) -> str:
     lines += ["", f"Board settling per step (all {st['steps']} steps of all boards): median {_f(st['median'])} s, "
               f"p95 {_f(st['p95'])} s, p99 {_f(st['p99'])} s, {st['not_settled']} not settled by the ADC sample.",
               "", "## Per board", "", "| board | circuit: collisions, min B, err RMS, autocorr lag 1/10/100 | "
-              f"model {s['variants'][min(len(VARIANTS), len(s['variants'])) - 1]}: same |", "|---|---|---|"]
-    key = s["variants"][min(len(VARIANTS), len(s["variants"])) - 1]
+              f"model {_main_variant(s)}: same |", "|---|---|---|"]
+    key = _main_variant(s)
     row = lambda q: (f"{q['collisions']}, {_f(q['min_barrier'])}, {_f(q['err_rms'])}, "
                      + "/".join(_f(q['autocorr'][L], '.2f') for L in s["lags"]))
     for p in s["per_board"]:
@@ -560,5 +769,28 @@ def markdown(summary: dict, plot: str) -> str:
         lines.append(f"| {j} | {_f(fm['gain'][j])} | {_f(fm['board_gain_std'][j])} | {_f(fm['bias'][j])} | "
                      f"{_f(fm['board_bias_std'][j])} | {_f(float(np.sqrt(fm['cov'][j][j])))} | {_f(fm['phi'][j])} | "
                      f"{fm['boards_per_output'][j]} |")
+    sm = s.get("set_model")
+    if sm:
+        lines += ["", "## Per-active-set model (`error_model.json`)", "",
+                  "Key: `B` a CBF row active, `L` the CLF row active, then per mu_qp output x, y, z `u`/`l` at its "
+                  "upper/lower bound. e = J [x_exact; multipliers; 1] per set; rows mu_z and delta of the mean map J "
+                  "(the x_exact and constant columns; the multiplier columns are in `error_model.json`), their board "
+                  "spread, and the residual spread. Terms: `board` = the board's own map drawn once per flight, `adc` "
+                  "= the answer on the board's ADC readout grid, `ar1` = AR(1) residual.", "",
+                  "| set | steps | boards | J(mu_z) [x, y, z, delta, 1] | J(delta) [x, y, z, delta, 1] | board sd of "
+                  "J(mu_z) z/1 | residual sd mu_z, delta |", "|---|---|---|---|---|---|---|"]
+        for k, v in sorted(sm["sets"].items(), key=lambda kv: -kv[1]["steps"]):
+            J, Js, r = np.asarray(v["J"]), np.asarray(v["J_std"]), v["res_std"]
+            row = lambda a: ", ".join(_f(float(x), ".3g") for x in list(a[:4]) + [a[-1]])
+            lines.append(f"| `{k}` | {v['steps']} | {v['boards']} | {row(J[2])} | {row(J[3])} | "
+                         f"{_f(float(Js[2, 2]), '.3g')} / {_f(float(Js[2, -1]), '.3g')} | {_f(r[2], '.3g')}, "
+                         f"{_f(r[3], '.3g')} |")
+        lines += ["", f"AR(1) phi of the residual (x, y, z, delta): {', '.join(_f(p, '.3g') for p in sm['phi'])}."]
     lines += ["", f"![barrier margin]({plot})", ""]
     return "\n".join(lines)
+
+
+def _seed_range(seeds) -> str:
+    if not seeds:
+        return "(none)"
+    return f"{seeds[0]}..{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])

@@ -1,16 +1,19 @@
 """Device models that stamp themselves into MNA (see ``base`` for the protocol) and the factory that turns a
 netlist IR into devices.
 
-Diodes: ``diode="ideal"`` makes every D an ideal piecewise-linear switch, ``"shockley"`` uses its ``.model``
-(IS, N, RS), ``"auto"`` (default) treats near-ideal models (N <= 0.05, i.e. a forward drop of about a millivolt
-or less) as ideal and the rest as Shockley diodes.
+Diodes: ``diode="ideal"`` makes every D an ideal piecewise-linear switch (a model with reverse breakdown BV is
+refused), ``"shockley"`` uses its ``.model`` (SPICE's junction diode: IS, N, RS, CJO, VJ, M, FC, TT, BV, IBV),
+``"auto"`` (default) treats near-ideal models (N <= 0.05, i.e. a forward drop of about a millivolt or less, RS = 0,
+no charge storage, no breakdown) as ideal and the rest as junction diodes.
 """
 from __future__ import annotations
 
 from circuitqp.devices.base import Device, JacobianStamper, SetupContext, Stamper  # noqa: F401
-from circuitqp.devices.diode import IdealDiode, ShockleyDiode, diode_params
-from circuitqp.devices.linear import (VCCS, VCVS, Capacitor, CurrentSource, Inductor, Resistor,  # noqa: F401
-                                      VoltageSource)
+import math
+
+from circuitqp.devices.diode import IdealDiode, ShockleyDiode, diode_params, has_dynamics
+from circuitqp.devices.linear import (VCCS, VCVS, Capacitor, CurrentSource, Inductor, MutualInductance,  # noqa: F401
+                                      Resistor, VoltageSource)
 from circuitqp.netlist.ir import KIND
 from circuitqp.netlist.waveforms import from_wave
 from circuitqp.errors import NetlistError
@@ -27,11 +30,26 @@ def _diode(c, netlist, diode, tstep, tstop, gmin):
     try:
         p = diode_params(params, c.model)
     except NetlistError as exc:
-        raise NetlistError(f"{c.name}: {exc}") from None
-    ideal = diode == "ideal" or (diode == "auto" and p["N"] <= NEAR_IDEAL_N and p["RS"] == 0.0)
+        where = (c.meta or {}).get("where")           # file:line of the card and of its .model (SPICE reader)
+        mwhere = ((getattr(netlist, "meta", None) or {}).get("model_where") or {}).get(c.model)
+        raise NetlistError(f"{where + ': ' if where else ''}{c.name}: {exc}"
+                           + (f" (.model at {mwhere})" if mwhere else "")) from None
+    if diode == "ideal" and math.isfinite(p["BV"]):
+        raise NetlistError(f"{c.name}: model {c.model} breaks down at BV = {p['BV']:g} V, which an ideal diode "
+                           "cannot represent (use the junction model: diode='auto' or 'shockley')")
+    # an ideal switch stores no charge and does not break down: near-ideal models with CJO/TT/BV stay junctions
+    ideal = diode == "ideal" or (diode == "auto" and p["N"] <= NEAR_IDEAL_N and p["RS"] == 0.0
+                                 and not has_dynamics(p))
     if ideal:
         return IdealDiode(c.name, c.nodes)
-    return ShockleyDiode(c.name, c.nodes, p["IS"], p["N"], p["RS"], gmin=gmin)
+    reltol = float(netlist.options.get("reltol", 1e-3)) if netlist.options else 1e-3
+    return ShockleyDiode(c.name, c.nodes, p["IS"], p["N"], p["RS"], gmin=gmin, CJO=p["CJO"], VJ=p["VJ"],
+                         M=p["M"], FC=p["FC"], TT=p["TT"], BV=p["BV"], IBV=p["IBV"], NBV=p["NBV"], reltol=reltol)
+
+
+def _mutual(c, *_):
+    # the inductors are found by name when the device stamps (NetlistError naming K when one is missing)
+    return MutualInductance(c.name, tuple((c.meta or {}).get("refs", ())), c.value)
 
 
 # device factories by the name in each kind's row of circuitqp.netlist.ir.KIND (KindSpec.device):
@@ -47,6 +65,7 @@ FACTORIES = {
     "vccs": lambda c, *_: VCCS(c.name, c.nodes, c.value),
     "vcvs": lambda c, *_: VCVS(c.name, c.nodes, c.value),
     "diode": _diode,
+    "mutual": _mutual,
 }
 
 

@@ -13,6 +13,10 @@ The engine (``circuitqp.sim.mna``) knows nothing about device types. It calls, i
    pattern) and returns ``[(row, current)]`` residual contributions at the iterate x (Newton, stiff integrator).
    Devices with a branch-current unknown declare ``branch_kind`` and return its index from ``find_branch()``;
    ``ic_kind`` says how an ``IC=`` value enters a UIC start (the engine never asks which class a device is).
+   Devices storing nonlinear charge (``charged = True``, e.g. a junction diode's depletion and diffusion charge)
+   also implement ``charge(x, st)``: the charge residual ``[(row, q)]`` (C) and dq/dx entries (fixed pattern);
+   the stiff integrator discretizes dq/dt with its own BDF2/BE coefficients (charge-conserving companion model);
+   at DC the charge is open.
 5. Piecewise-linear devices (``piecewise = True``): a discrete ``state`` selects the stamp values; ``event(state)``
    returns the linear switching function g(x) = sum coef*x[idx] (valid while g >= 0) as ``(idx, coef)``, and
    ``switch()`` moves to the neighbouring state when g crosses zero.
@@ -34,6 +38,20 @@ class SetupContext:
         self.index = {n: i for i, n in enumerate(nets)}
         self.kinds = ["node"] * len(nets)   # "node" | "branch" | "internal"
         self.owner = [None] * len(nets)
+        self.devices = {}                   # upper-case device name -> device (set up so far)
+
+    def register(self, device) -> None:
+        """Record a device by name (``Device.setup`` does it), so a device referring to another one by name (a
+        mutual inductance K to its inductors) can find it when it stamps."""
+        if isinstance(device.name, str):    # batch devices (array names) are not looked up by name
+            self.devices[device.name.upper()] = device
+
+    def device(self, name: str, who: str = ""):
+        """The device named ``name`` (case-insensitive); NetlistError naming ``who`` when there is none."""
+        try:
+            return self.devices[str(name).upper()]
+        except KeyError:
+            raise NetlistError(f"{who + ': ' if who else ''}no element named {name!r}") from None
 
     def node(self, net: str) -> int:
         """Index of an external net (ground "0" -> -1)."""
@@ -108,6 +126,11 @@ class Device:
 
     nonlinear = False
     piecewise = False
+    #: stores nonlinear charge (implements ``charge``; always also ``nonlinear``)
+    charged = False
+    #: stamps nothing into the DC system (only capacitive entries; a mutual inductance), so the DC port form
+    #: (circuitqp.sim.mna.PortSystem) leaves it out
+    dc_inert = False
     state = 0
     #: What the device's branch-current unknown is (declared by the device, so engines never test a device's type;
     #: SPICE's DEVfindBranch): None (no branch), "source" (independent voltage source: its current is reported as
@@ -124,6 +147,9 @@ class Device:
 
     def setup(self, ctx: SetupContext) -> None:
         self.idx = [ctx.node(n) for n in self.nets]
+        register = getattr(ctx, "register", None)
+        if register is not None:
+            register(self)
 
     def stamp(self, st: Stamper) -> None:
         pass
@@ -133,6 +159,10 @@ class Device:
 
     # nonlinear protocol
     def load(self, x, st: JacobianStamper) -> list:
+        return []
+
+    def charge(self, x, st: JacobianStamper) -> list:
+        """Charged devices: charge residual ``[(row, q)]`` (C) at x and dq/dx entries into ``st`` (fixed pattern)."""
         return []
 
     def limit(self, x_new, x_old) -> None:

@@ -1,12 +1,17 @@
-"""Linear devices: R, C, L, independent V and I sources, VCCS (G), VCVS (E).
+"""Linear devices: R, C, L, K (mutual inductance), independent V and I sources, VCCS (G), VCVS (E).
 
 Sign conventions follow SPICE: a V source's branch current flows from n+ through the source to n-; an I source's
 current flows from n+ through the source to n- (it leaves n+ and enters n-); G's current value*(V(c+) - V(c-))
 flows from n+ through the element to n-. A negative resistor is the self-controlled ``G a b a b -g``.
+A mutual inductance ``K L1 L2 k`` couples the branch rows of two inductors with M = k sqrt(L1 L2) (SPICE's dot
+convention: both inductors' first node): v1 = L1 i1' + M i2', v2 = M i1' + L2 i2'.
 """
 from __future__ import annotations
 
+import math
+
 from circuitqp.devices.base import Device, SetupContext, Stamper
+from circuitqp.errors import NetlistError
 from circuitqp.netlist.waveforms import Waveform
 
 
@@ -114,3 +119,32 @@ class VCVS(Device):
         j, a = self.br, self.value
         st.g(p, j, 1.0), st.g(m, j, -1.0), st.g(j, p, 1.0), st.g(j, m, -1.0)
         st.g(j, cp, -a), st.g(j, cm, a)
+
+
+class MutualInductance(Device):
+    """K element: coupling ``value`` = k (|k| <= 1) between the inductors named ``inductors`` (two names); stamps
+    -M = -k sqrt(L1 L2) (H) into the C entries between the two inductors' branch rows. Nothing at DC."""
+
+    dc_inert = True
+
+    def __init__(self, name, inductors, value: float):
+        super().__init__(name, (), value)
+        self.inductors = tuple(inductors)
+
+    def setup(self, ctx: SetupContext):
+        super().setup(ctx)
+        self._ctx = ctx        # the inductors may be set up after this card: they are looked up when stamping
+
+    def _pair(self):
+        out = []
+        for nm in self.inductors:
+            d = self._ctx.device(nm, self.name)
+            if not isinstance(d, Inductor):
+                raise NetlistError(f"{self.name}: {nm} is not an inductor (K couples two L elements)")
+            out.append(d)
+        return out
+
+    def stamp(self, st: Stamper):
+        l1, l2 = self._pair()
+        m = float(self.value) * math.sqrt(l1.value * l2.value)
+        st.c(l1.br, l2.br, -m), st.c(l2.br, l1.br, -m)

@@ -7,7 +7,9 @@ Conventions
 * Component ``kind`` is the SPICE element letter: ``R`` (ohms), ``C`` (farads), ``L`` (henries), ``V``/``I``
   (independent sources; ``value`` is the DC value in V/A, ``wave`` an optional time function), ``G`` (VCCS,
   siemens, nodes ``(n+, n-, nc+, nc-)``: current ``value*(V(nc+)-V(nc-))`` flows from n+ through the element to n-),
-  ``E`` (VCVS, gain), ``D`` (diode, ``model`` names a ``.model`` of type D), ``X`` (subcircuit instance).
+  ``E`` (VCVS, gain), ``D`` (diode, ``model`` names a ``.model`` of type D), ``X`` (subcircuit instance),
+  ``K`` (mutual inductance: no nodes, ``value`` the coupling k with |k| <= 1, ``meta["refs"]`` the names of the
+  two coupled L elements).
   A negative resistor of conductance -g between a and b is the self-controlled VCCS ``G a b a b -g``.
 * ``role`` tags the component's purpose in a QP array (``star``, ``negres``, ``rowsrc``, ``diode``, ``cancel``,
   ``ground``, ...) and ``meta`` holds indices (row, variable) for tools such as the BOM writer.
@@ -37,14 +39,15 @@ class KindSpec:
 
     ``letter``: SPICE element letter (= ``Component.kind``); ``pins``: pin names in node order (None: any count,
     subcircuit instances); ``value``: value rule, ``"positive"`` (required, > 0), ``"number"`` (optional, finite;
-    None reads as 0 for sources) or ``"none"`` (no value); ``unit``: SI unit of the value; ``model``: True when a
+    None reads as 0 for sources), ``"coupling"`` (required, -1 <= value <= 1) or ``"none"`` (no value); ``unit``: SI unit of the value; ``model``: True when a
     ``.model`` name is required (``"raw"``: the subcircuit name, written as it is); ``ic``: ``Component.meta["ic"]``
     is written as ``IC=``; ``card``: SPICE card fragment (:mod:`circuitqp.netlist.spice`: ``"value"``
     ``NAME nodes value``, ``"source"`` ``NAME nodes DC v [wave]``, ``"model"`` ``NAME nodes model``); ``syntax``:
     how the SPICE reader parses the card; ``pyspice``: (PySpice ``Circuit`` method, keyword of the value or None for
     positional); ``device``: name of the device factory in :data:`circuitqp.devices.FACTORIES` (None: the native
     engine cannot stamp it); ``dc_path``: the element conducts at DC between its first two pins
-    (:meth:`Netlist.check`); ``part``: physical part family the board layer builds it from (None: no PCB part)."""
+    (:meth:`Netlist.check`); ``part``: physical part family the board layer builds it from (None: no PCB part);
+    ``refs``: how many other elements the component names in ``meta["refs"]`` (K: its two inductors)."""
 
     letter: str
     pins: tuple | None
@@ -58,6 +61,7 @@ class KindSpec:
     part: str | None
     model: bool | str = False
     ic: bool = False
+    refs: int = 0
 
     @property
     def n_pins(self) -> int | None:
@@ -79,6 +83,7 @@ KIND = {k.letter: k for k in (
     KindSpec("G", _FOUR, "number", "S", "value", "controlled", "vccs", ("VCCS", "transconductance"), True,
              "conductance"),
     KindSpec("X", None, "none", "", "model", "instance", None, None, False, None, model="raw"),
+    KindSpec("K", (), "coupling", "", "coupling", "coupling", "mutual", None, False, None, refs=2),
 )}
 KINDS = set(KIND)
 NODE_COUNT = {k: s.n_pins for k, s in KIND.items() if s.pins is not None}   # kept for callers: kind -> pin count
@@ -129,6 +134,17 @@ class Component:
                                "(negative resistors are written as self-controlled G elements)")
         if spec.model is True and not self.model:
             raise NetlistError(f"component {self.name}: {self.kind} element needs a model name")
+        if spec.value == "coupling" and (self.value is None or not -1.0 <= self.value <= 1.0):
+            raise NetlistError(f"component {self.name}: coupling coefficient must be in [-1, 1], got {self.value}")
+        if spec.refs:
+            refs = (self.meta or {}).get("refs")
+            if (not isinstance(refs, (tuple, list)) or len(refs) != spec.refs
+                    or not all(isinstance(r, str) and _NAME_RE.match(r) for r in refs)):
+                raise NetlistError(f"component {self.name}: {self.kind} needs meta['refs'] = {spec.refs} element "
+                                   f"names, got {refs!r}")
+            if len({r.upper() for r in refs}) != len(refs):
+                raise NetlistError(f"component {self.name}: {self.kind} names {refs[0]} twice")
+            self.meta["refs"] = tuple(refs)
 
     @property
     def spec(self) -> KindSpec:
@@ -369,6 +385,10 @@ class Netlist:
         for c in self.components:
             for n in c.nodes:
                 terminals[n] = terminals.get(n, 0) + 1
+        for c in self.components:
+            for r in (c.meta or {}).get("refs", ()) if c.spec.refs else ():
+                if r.upper() not in self._names:
+                    raise NetlistError(f"{c.name}: refers to {r}, which is not in the netlist")
         floating = sorted(n for n, k in terminals.items() if k < 2 and n != GROUND)
         if floating:
             raise NetlistError(f"floating net(s) with a single connection: {', '.join(floating[:10])}")

@@ -67,8 +67,13 @@ def _model_card(c: Component, nodes: str) -> str:
     return f"{c.name} {nodes} {c.model if c.spec.model == 'raw' else _ident(c.model)}"
 
 
+def _coupling_card(c: Component, nodes: str) -> str:
+    """``Kname L1 L2 k`` (mutual inductance; ``nodes`` is empty, the inductors are ``meta["refs"]``)."""
+    return f"{c.name} {' '.join(c.meta['refs'])} {fmt(c.value)}"
+
+
 # the writer fragment named by each kind's KindSpec.card (circuitqp.netlist.ir.KIND)
-CARDS = {"value": _value_card, "source": _source_card, "model": _model_card}
+CARDS = {"value": _value_card, "source": _source_card, "model": _model_card, "coupling": _coupling_card}
 
 
 def component_card(c: Component) -> str:

@@ -1,8 +1,9 @@
 """SPICE text reader into the netlist IR: what ``circuitqp.netlist.spice.write_spice`` emits plus standard decks.
 
-Elements: R, C, L, V, I (DC value and PULSE/PWL/SIN/EXP/SFFM/AM waveforms), D (with ``.model NAME D(...)``;
-every parameter, e.g. ``IS N RS CJO VJ M FC TT BV IBV``, is kept in the model dict), E and G (linear controlled
-sources), X (instances of ``.subckt`` definitions with ``params:`` defaults and instance overrides, flattened
+Elements: R, C, L, K (``K1 L1 L2 k``, mutual inductance, |k| <= 1; the inductors must be in the deck), V, I (DC
+value and PULSE/PWL/SIN/EXP/SFFM/AM waveforms), D (with ``.model NAME D(...)``; every parameter, e.g.
+``IS N RS CJO VJ M FC TT BV IBV``, is kept in the model dict and validated by the native diode model), E and G
+(linear controlled sources), X (instances of ``.subckt`` definitions with ``params:`` defaults and instance overrides, flattened
 with ``<instance>_`` prefixes on internal nets and element names; ``.global`` nets are not prefixed).
 
 * ``R a b -1k``: a negative resistor is read as the negative conductance it is, the IR's ``G a b a b -1e-3``
@@ -201,6 +202,7 @@ class _Ctx:
 
     def __init__(self, nl, names, subckts, evaluator, globals_):
         self.nl, self.names, self.subckts, self.ev, self.globals = nl, names, subckts, evaluator, globals_
+        self.couplings = []     # (K component, file:line), checked after the last card
 
 
 def _substitute(s: str, ev: Evaluator, where: str) -> str:
@@ -422,6 +424,7 @@ def read_spice(text_or_path: str, readout: bool = True, base_dir: str | None = N
     # pass 2: cards
     for line in body:
         _card(ctx, line, prefix="", netmap=None, depth=0, ev=ctx.ev)
+    _check_couplings(ctx)
     if names.orig:
         nl.meta["net_names"] = dict(names.orig)
     if ctx.ev.params:
@@ -582,6 +585,7 @@ def _card(ctx: _Ctx, line: _Line, prefix: str, netmap, depth: int, ev: Evaluator
             if mname in nl.models and not depth:
                 raise NetlistError(f"{where}: .model {mname} defined twice")
             nl.models[mname] = ("D", _params(toks[3:], where, ev))
+            nl.meta.setdefault("model_where", {})[mname] = where
         elif low in (".param", ".params"):     # inside a subcircuit: local parameters (the scope is ``ev``)
             for name, expr in _assignments(line.text.split(None, 1)[1] if len(line.text.split()) > 1 else "",
                                            where):
@@ -625,7 +629,9 @@ def _diode_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, w
     if extra:
         raise NetlistError(f"{where}: diode {head}: unexpected {' '.join(extra)!r} (area and instance "
                            "parameters are not supported)")
-    ctx.nl.add(Component("D", cname("D", head), (net(toks[1]), net(toks[2])), model=safe_name(toks[3]).lower()))
+    # "where" (file:line) lets the device model name this card when it refuses the diode's .model
+    ctx.nl.add(Component("D", cname("D", head), (net(toks[1]), net(toks[2])), model=safe_name(toks[3]).lower(),
+                         meta={"where": where}))
 
 
 def _controlled_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
@@ -647,9 +653,46 @@ def _instance_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head
     _instance(ctx, line, s, toks, prefix, net, depth, ev)
 
 
+def _coupling_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    """``Kname Lname1 Lname2 k``: mutual inductance; the inductors are named as their cards are (the subcircuit
+    prefix applies) and checked once every card is read (:func:`_check_couplings`)."""
+    if len(toks) != 4:
+        raise NetlistError(f"{where}: mutual inductance {head} needs two inductor names and a coupling "
+                           f"coefficient (K1 L1 L2 0.9), got {len(toks) - 1} fields")
+    refs = []
+    for raw in toks[1:3]:
+        if raw[0].upper() != "L":
+            raise NetlistError(f"{where}: {head} couples inductors (L elements); {raw!r} is not one")
+        nm = raw if _SAFE.match(raw) else "L" + re.sub(r"[^A-Za-z0-9_]", "_", raw[1:])
+        refs.append(f"L{prefix}{nm[1:]}" if prefix else nm)
+    if refs[0].upper() == refs[1].upper():
+        raise NetlistError(f"{where}: {head} couples {toks[1]} with itself")
+    k = _value(toks[3], ev, where)
+    if not -1.0 <= k <= 1.0:
+        raise NetlistError(f"{where}: {head}: coupling coefficient {k:g} must satisfy |k| <= 1")
+    comp = ctx.nl.add(Component("K", cname("K", head), (), k, meta={"refs": tuple(refs)}))
+    ctx.couplings.append((comp, where))
+
+
+def _check_couplings(ctx) -> None:
+    """Every K names two inductors of the deck, and no pair is coupled twice (NetlistError with file:line)."""
+    seen = {}
+    for comp, where in ctx.couplings:
+        for r in comp.meta["refs"]:
+            if r not in ctx.nl:
+                raise NetlistError(f"{where}: {comp.name}: no inductor named {r}")
+            if ctx.nl[r].kind != "L":
+                raise NetlistError(f"{where}: {comp.name}: {r} is not an inductor")
+        pair = frozenset(r.upper() for r in comp.meta["refs"])
+        if pair in seen:
+            raise NetlistError(f"{where}: {comp.name} couples {' and '.join(comp.meta['refs'])} again "
+                               f"(already coupled at {seen[pair]})")
+        seen[pair] = where
+
+
 # card parsers by KindSpec.syntax
 _ELEMENTS = {"passive": _passive_card, "source": _source_card, "diode": _diode_card,
-             "controlled": _controlled_card, "instance": _instance_card}
+             "controlled": _controlled_card, "instance": _instance_card, "coupling": _coupling_card}
 
 
 _PASSIVE_KEYS = {"ic", "m", "scale", "tc", "tc1", "tc2", "temp", "dtemp", "r", "c", "l"}

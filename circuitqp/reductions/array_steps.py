@@ -77,6 +77,25 @@ class RowScaling(Reduction):
         return out, AffineMap.identity(2 * arr.n)   # nu (2n node values) unchanged
 
 
+class RowFactors(Reduction):
+    """Rows named by their ``row_origin`` times given factors ({tuple(row_origin): factor}, unlisted rows 1), after
+    RowScaling and before the Hessian shaping: a row's constraint and input voltage are unchanged, its
+    conductances (so its NIC's DC headroom and its current) grow, clipped to the resistor range
+    (:func:`rescale_rows`). Inverse: identity. Used for the board array (``circuitqp.analysis.report``)."""
+
+    name = "row factors"
+
+    def __init__(self, factors: dict):
+        self.factors = {tuple(k): float(v) for k, v in dict(factors).items()}
+        bad = [k for k, v in self.factors.items() if not (np.isfinite(v) and v > 0)]
+        if bad:
+            raise InputError(f"row factors: need finite factors > 0, got {self.factors[bad[0]]!r} for row {bad[0]}")
+
+    def apply(self, arr: ArrayProblem):
+        f = np.array([self.factors.get(tuple(o), 1.0) for o in arr.row_origin], float)
+        return rescale_rows(arr, f), AffineMap.identity(2 * arr.n)
+
+
 def rescale_rows(arr: ArrayProblem, factor: np.ndarray) -> ArrayProblem:
     """Multiply row i's conductances (and b_i) by factor_i, clipped so the row stays inside the resistor range.
     The constraint and V_in are unchanged; only the row's share of the natural Hessian and its current change."""

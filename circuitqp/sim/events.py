@@ -63,3 +63,31 @@ def _factor(ckt: Circuit, M: sp.spmatrix, what: str = "DC"):
         raise SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
                                    + ", ".join(ckt.null_names(M)))
     return lu
+
+
+def switching_table(ckt: Circuit) -> tuple:
+    """The switching functions of every piecewise-linear device of ``ckt.pl`` in both states on one pattern:
+    (rows (nnz,) int64 device index, cols (nnz,) int64 unknown, v0, v1 (nnz,) coefficients in state 0 / 1, cur
+    (2, n_pl) bool: whether the function in state 0 / 1 measures a current (tolerance class)). One Python pass
+    over the devices; the devices' states are left as they were."""
+    pl = ckt.pl
+    n = len(pl)
+    rows, cols, v0, v1 = [], [], [], []
+    cur = np.zeros((2, n), bool)
+    is_node = ckt.is_node
+    for k, d in enumerate(pl):
+        s0 = d.state
+        ents = {}
+        for s in (0, 1):
+            d.state = s
+            idx, coef = d.event()
+            for i, c in zip(idx, coef):
+                ents.setdefault(int(i), [0.0, 0.0])[s] += float(c)
+            cur[s, k] = any(not is_node[i] for i in idx)
+        d.state = s0
+        for i, (a, b) in ents.items():
+            rows.append(k)
+            cols.append(i)
+            v0.append(a)
+            v1.append(b)
+    return (np.array(rows, np.int64), np.array(cols, np.int64), np.array(v0, float), np.array(v1, float), cur)

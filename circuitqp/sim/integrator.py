@@ -10,6 +10,10 @@ switch) on the full sparse MNA ``C x' + G(s) x + f(x) = U w(t)``, with
 * step sizes on the power-of-two ladder ``hmax * 2**-k`` (plus the one-off steps that land on a breakpoint), so
   that the iteration matrix ``G(s) + (a0/h) C`` takes few distinct values and one sparse LU serves many steps,
 * Newton with the devices' analytic Jacobians and SPICE junction limiting (pnjlim) for Shockley diodes,
+* nonlinear device charges q(x) (junction depletion and diffusion charge, ``Circuit.charge``): the system is
+  d/dt (C x + q(x)) + G(s) x + f(x) = U w, and the step's own BDF2/BE formula is applied to q (the companion
+  model alpha q(x_{n+1}) - history/h, Jacobian alpha dq/dx), so charge is conserved; the LTE test covers the
+  charges (reltol |q| + CHGTOL) and the nodes they sit on,
 * piecewise-linear devices (ideal diodes, op-amp output and slew clamps) whose state ``s`` is held fixed within a
   step and switched at step boundaries by the rule below.
 
@@ -46,8 +50,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from circuitqp.errors import SimulationError, SingularCircuitError
+from circuitqp.sim.events import switching_table
 
 V_LIMIT = 1e4
+CHGTOL = 1e-14          # C, SPICE's charge tolerance of the LTE test on nonlinear device charges
 
 
 class _SingularState(SingularCircuitError):
@@ -61,7 +67,10 @@ def _lu(ckt, M, what="transient", explain: bool = True):
         return SingularCircuitError(f"singular {what} matrix (floating node or source loop); involved: "
                                     + ", ".join(ckt.null_names(M)))
     try:
-        lu = spla.splu(sp.csc_matrix(M), permc_spec="MMD_AT_PLUS_A")
+        # COLAMD (measured, docs/transient.md "Engine scale, session 5"): on the 1,000-variable op-amp array
+        # G + alpha C at alpha <= 1e6 1/s has L+U nnz 0.25M with COLAMD vs 1.4-1.5M with MMD on A^T+A (0.03 s vs
+        # 0.55 s per factorization, 2.6 vs 4.1 ms per solve); equal at 100 variables
+        lu = spla.splu(sp.csc_matrix(M), permc_spec="COLAMD")
     except RuntimeError:
         raise fail() from None
     d = np.abs(lu.U.diagonal())
@@ -81,19 +90,28 @@ class FactorCache:
     preconditioned system M_near^-1 (G + alpha C) x = M_near^-1 b (its spectrum clusters in [1, 2] up to the
     circuit's modes: ~10 iterations to 1e-11, each one solve with the cached LU and one matvec) instead of a new
     factorization (a factorization costs ~90 solves at 50,000 unknowns); an alpha used ``factor_after`` times, or
-    one where GMRES does not converge in ``krylov_iters`` iterations, is factored."""
+    one where GMRES does not converge in ``krylov_iters`` iterations, is factored.
+
+    Per-step work does not grow with the Woodbury rank k: a Woodbury solve costs ~2 N k flops on top of the LU
+    solve, so once the same state set has used an entry's update u times with u N k > ``refactor_work`` x nnz(L+U)
+    (a factorization costs ~12-20 solves with COLAMD here), that entry is refactored at the present states
+    (``counters["woodbury_refactors"]``): rank 48 at 50,000 unknowns refactors after 2-3 steps, rank 1 after
+    hundreds."""
 
     def __init__(self, ckt, max_rank: int = 48, size: int | None = None, counters=None, krylov_min: int = 20000,
-                 factor_after: int = 6, krylov_iters: int = 30, krylov_tol: float = 1e-11):
+                 factor_after: int = 6, krylov_iters: int = 30, krylov_tol: float = 1e-11,
+                 refactor_work: float = 20.0):
         self.ckt = ckt
         self.max_rank = int(max_rank)
+        self.refactor_work = float(refactor_work)
         self.size = int(size) if size else (64 if ckt.N <= 20000 else 16 if ckt.N <= 200000 else 8)
         self.entries = OrderedDict()
         self.counters = counters if counters is not None else {}
         self.krylov_min, self.factor_after = int(krylov_min), int(factor_after)
         self.krylov_iters, self.krylov_tol = int(krylov_iters), float(krylov_tol)
         self.uses = {}
-        for k in ("factorizations", "solves", "woodbury_solves", "krylov_solves", "krylov_iterations"):
+        for k in ("factorizations", "solves", "woodbury_solves", "krylov_solves", "krylov_iterations",
+                  "woodbury_refactors"):
             self.counters.setdefault(k, 0)
 
     def _entry(self, alpha):
@@ -235,8 +253,24 @@ class FactorCache:
         if isinstance(upd, str):
             e = self._factor(alpha, explain)
             upd = None
+        elif upd is not None and self._amortized(e, upd):
+            try:
+                e = self._factor(alpha, explain=False)      # the present (solvable) states become the base
+                upd = None
+                self.counters["woodbury_refactors"] += 1
+            except SingularCircuitError:
+                pass                                     # keep the Woodbury solve
         self.counters["solves"] += 1
         return self._apply(e, upd, b)
+
+    def _amortized(self, e, upd) -> bool:
+        """True when the Woodbury work spent on the present state set for entry ``e`` exceeds a factorization."""
+        ver = self.ckt.version
+        if e.get("wb_version") != ver:
+            e["wb_version"], e["wb_uses"] = ver, 0
+        e["wb_uses"] += 1
+        k = upd[1].shape[1]
+        return e["wb_uses"] * self.ckt.N * k > self.refactor_work * e["lu"].nnz
 
 
 class _PLState:
@@ -253,29 +287,11 @@ class _PLState:
         self.st = np.fromiter((int(d.state) for d in pl), dtype=np.int8, count=n)
         if n and not np.all((self.st == 0) | (self.st == 1)):
             raise SimulationError("piecewise-linear devices with states other than 0/1 are not supported")
-        rows, cols, v0, v1 = [], [], [], []
-        self.cur0, self.cur1 = np.zeros(n, bool), np.zeros(n, bool)
-        is_node = ckt.is_node
-        for k, d in enumerate(pl):
-            s0 = d.state
-            ents = {}
-            for s in (0, 1):
-                d.state = s
-                idx, coef = d.event()
-                for i, c in zip(idx, coef):
-                    ents.setdefault(int(i), [0.0, 0.0])[s] += float(c)
-                (self.cur1 if s else self.cur0)[k] = any(not is_node[i] for i in idx)
-            d.state = s0
-            for i, (a, b) in ents.items():
-                rows.append(k)
-                cols.append(i)
-                v0.append(a)
-                v1.append(b)
-        r = np.array(rows, np.int64)
-        c = np.array(cols, np.int64)
+        r, c, v0, v1, cur = switching_table(ckt)
+        self.cur0, self.cur1 = cur[0], cur[1]
         order = np.lexsort((c, r))
         self._r, self._c = r[order], c[order]
-        self._v0, self._v1 = np.array(v0, float)[order], np.array(v1, float)[order]
+        self._v0, self._v1 = v0[order], v1[order]
         self._indptr = np.concatenate([[0], np.cumsum(np.bincount(self._r, minlength=n))]).astype(np.int64)
         self.ev = self._build()
 
@@ -336,8 +352,12 @@ class StiffEngine:
             return self.factors.solve(alpha, rhs, explain)
         base = ckt.G + alpha * ckt.C
         x = x_guess.copy()
+        charged = bool(getattr(ckt, "qd", None))
         for _ in range(self.maxit):
             f, J = ckt.nonlinear(x)
+            if charged:          # d/dt q(x) by the step's formula: alpha q(x) - (charge history)/h (in rhs)
+                q, Jq = ckt.charge(x)
+                f, J = f + alpha * q, J + alpha * Jq
             F = base @ x + f - rhs
             lu = _lu(ckt, base + J, explain=explain)
             self.counters["factorizations"] += 1
@@ -375,6 +395,20 @@ class StiffEngine:
         Cc = C.tocsc()
         dyn[np.diff(Cc.indptr) > 0] = True
         dyn[np.diff(C.tocsr().indptr) > 0] = True
+        charged = bool(getattr(ckt, "qd", None))
+        if charged:              # nonlinear charges: their nodes take part in the LTE test, and so do the charges
+            dyn[ckt.charge_rows] = True
+            qrows = ckt.charge_rows
+        qmemo = {}
+
+        def Q(xv):
+            """Nonlinear charges q(xv) (N,), memoized on the (immutable once accepted) state arrays."""
+            e = qmemo.get(id(xv))
+            if e is None or e[0] is not xv:
+                if len(qmemo) > 16:
+                    qmemo.clear()
+                e = qmemo[id(xv)] = (xv, ckt.charge(xv)[0])
+            return e[1]
         has_dyn = bool(dyn.any())
         is_node = ckt.is_node
         pl = bool(ckt.pl)
@@ -442,6 +476,8 @@ class StiffEngine:
                     xp = x_old
                 alpha = a0 / h
                 Ch = q0 if (q0 is not None and t == 0.0 and not order2) else C @ hist
+                if charged:      # the same BDF2/BE history on the nonlinear charges (charge-conserving)
+                    Ch = Ch + ((1 + om) * Q(x_old) - (om * om / (1 + om)) * Q(pts[-2][1]) if order2 else Q(x_old))
                 rhs = u_of(t + h) + Ch * (1.0 / h)
                 try:
                     if tried and pls.key() in singular_sets:
@@ -538,9 +574,13 @@ class StiffEngine:
                         l1 = (tn - t0_) * (tn - t2_) / ((t1_ - t0_) * (t1_ - t2_))
                         l2 = (tn - t0_) * (tn - t1_) / ((t2_ - t0_) * (t2_ - t1_))
                         d = (2.0 / 11.0) * np.abs(xn - (l0 * x0_ + l1 * x1_ + l2 * x2_))
+                        if charged:
+                            dq = (2.0 / 11.0) * np.abs(Q(xn) - (l0 * Q(x0_) + l1 * Q(x1_) + l2 * Q(x2_)))
                         expo = 1.0 / 3.0
                     elif order2:
                         d = (1.0 / 3.0) * np.abs(xn - xp)
+                        if charged:
+                            dq = (1.0 / 3.0) * np.abs(Q(xn) - ((1 + om) * Q(x_old) - om * Q(pts[-2][1])))
                         expo = 0.5
                     else:
                         d = None
@@ -548,6 +588,9 @@ class StiffEngine:
                         sc = np.where(is_node, self.reltol * np.maximum(np.abs(xn), np.abs(x_old)) + self.vntol,
                                       self.reltol * np.maximum(np.abs(xn), np.abs(x_old)) + self.abstol)
                         err = float(np.max(d[dyn] / sc[dyn]))
+                        if charged:      # charge LTE: reltol |q| + CHGTOL, SPICE's charge tolerance
+                            qs = self.reltol * np.maximum(np.abs(Q(xn)), np.abs(Q(x_old))) + CHGTOL
+                            err = max(err, float(np.max(dq[qrows] / qs[qrows])))
                         if err > 1.0 and h > 4 * h_lte_min and not tried:
                             self.counters["lte_rejected"] += 1
                             self.counters["rejected"] += 1

@@ -110,6 +110,15 @@ class Circuit:
             for d in self.nl:
                 d.load(x0, js)
             self._Js = _Sparse(js.rows, js.cols, self.N)
+        # ---- nonlinear charges q(x) (junction capacitance, diffusion charge): pattern of dq/dx, rows they touch
+        self.qd = [d for d in self.devices if d.charged]
+        self.charge_rows = np.zeros(0, np.int64)
+        if self.qd:
+            qs = JacobianStamper()
+            for d in self.qd:
+                d.charge(np.zeros(self.N), qs)
+            self._Qs = _Sparse(qs.rows, qs.cols, self.N)
+            self.charge_rows = np.unique(np.asarray(qs.rows, np.int64))
         self.G = self._Gs.matrix(self._gvals)
         self.C = self._Cs.matrix(self._cvals)
         self._dense_cache = None
@@ -218,6 +227,18 @@ class Circuit:
                 f[r] += i
         J = self._Js.matrix(js.vals) if self.nl else sp.csr_matrix((self.N, self.N))
         return f, J
+
+    def charge(self, x: np.ndarray):
+        """Nonlinear device charges q(x) (N,) (C, row sums of the charges on each unknown's node) and dq/dx (CSR,
+        F); zeros when no device stores nonlinear charge. The system is d/dt (C x + q(x)) + G x + f(x) = U w."""
+        q = np.zeros(self.N)
+        if not self.qd:
+            return q, sp.csr_matrix((self.N, self.N))
+        qs = JacobianStamper()
+        for d in self.qd:
+            for r, v in d.charge(x, qs):
+                q[r] += v
+        return q, self._Qs.matrix(qs.vals)
 
     def nonlinear_dense(self, x: np.ndarray):
         """Nonlinear currents f(x) (N,) and the Jacobian as a dense (N, N) array."""
@@ -410,12 +431,16 @@ def _batch_devices(nl, batch: bool = True) -> list:
     for (kind, model), pos in groups.items():
         cs = [comps[i] for i in pos]
         proto = devmod.build(_One(cs[0], models, options), diode="ideal")[0]
+        if proto.dc_inert:                   # nothing at DC (a mutual inductance): left out of the port form
+            continue
         if len(pos) == 1 or not _elementwise(proto, cs[:2], models, options):
             single.extend(pos)
             continue
         out.append((_as_batch(proto, cs), np.asarray(pos, np.int64)))
     for ci in sorted(single):
-        out.append((devmod.build(_One(comps[ci], models, options), diode="ideal")[0], ci))
+        d = devmod.build(_One(comps[ci], models, options), diode="ideal")[0]
+        if not d.dc_inert:
+            out.append((d, ci))
     return out
 
 

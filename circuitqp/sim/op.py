@@ -10,7 +10,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from circuitqp.errors import SimulationError, SingularCircuitError
-from circuitqp.sim.events import _event_rows, _event_tols, _factor, _scales
+from circuitqp.sim.events import _event_rows, _event_tols, _factor, _scales, switching_table
 from circuitqp.sim.mna import Circuit
 
 
@@ -18,12 +18,21 @@ def operating_point(ckt: Circuit, t: float = 0.0, x_guess=None, hint=None) -> np
     """DC solution x (N,) at time t (sources at their t values; C open, L short). Sets the PL device states.
 
     ``hint``: diode states to try first (then single flips from there) before Lemke's method — circuits with
-    positive feedback (NICs) can have several operating points, and the hint selects the intended one."""
+    positive feedback (NICs) can have several operating points, and the hint selects the intended one. Without
+    one, a large circuit (more than BLOCK_PIVOT_MIN PL devices) tries its netlist's ``meta["op_hint"]`` first
+    ({device name: 1} for the conducting devices, the others off; set by ``circuitqp.realize.realize`` from the
+    ideal array's DC); small circuits keep Lemke's method, whose operating point they had before."""
     u = ckt.u(t)
     if ckt.nl:
         return _op_newton(ckt, u, x_guess)
     if not ckt.pl:
         return _factor(ckt, ckt.G).solve(u)
+    if hint is None and len(ckt.pl) > BLOCK_PIVOT_MIN:
+        meta_hint = _meta_hint(ckt)
+        if meta_hint is not None:
+            x = _op_greedy(ckt, u, meta_hint)
+            if x is not None:
+                return x
     if hint is not None:
         x = _op_greedy(ckt, u, hint)
         if x is not None:
@@ -39,6 +48,16 @@ def operating_point(ckt: Circuit, t: float = 0.0, x_guess=None, hint=None) -> np
         if x is not None:
             return x
     return _op_lcp(ckt, u)
+
+
+def _meta_hint(ckt: Circuit):
+    """Diode states (list, ckt.pl order) from the netlist's ``meta["op_hint"]`` ({device name: 1}), or None."""
+    nl = getattr(ckt, "netlist", None)
+    on = getattr(nl, "meta", {}).get("op_hint") if nl is not None else None
+    if not on:
+        return None
+    on = {str(k).upper() for k, v in on.items() if v}
+    return [int(d.name.upper() in on) for d in ckt.pl]
 
 
 def _sparse_dc_states(ckt: Circuit):
@@ -106,7 +125,15 @@ def _op_block(ckt, u, states=None, max_iter: int = 60):
 
 
 def _op_greedy(ckt, u, states, max_flips=None):
-    """Consistent diode states by single flips from ``states`` (None when it cycles or gives up)."""
+    """Consistent diode states by single flips from ``states`` (None when it cycles or gives up); above
+    BLOCK_PIVOT_MIN devices the vectorized low-rank form of the same rule (:func:`_op_greedy_sparse`)."""
+    if len(ckt.pl) > BLOCK_PIVOT_MIN:
+        return _op_greedy_sparse(ckt, u, states, max_flips)
+    return _op_greedy_loop(ckt, u, states, max_flips)
+
+
+def _op_greedy_loop(ckt, u, states, max_flips=None):
+    """The single-flip rule device by device: one factorization per flip."""
     ckt.set_states(states)
     seen = {ckt.states()}
     for _ in range(max_flips or 2 * len(ckt.pl) + 10):
@@ -119,6 +146,123 @@ def _op_greedy(ckt, u, states, max_flips=None):
         ckt.pl[k].switch()
         ckt.sync()
         key = ckt.states()
+        if key in seen:
+            return None
+        seen.add(key)
+    return None
+
+
+class _Switches:
+    """Vectorized PL-device bookkeeping for the large-circuit DC: states (int8), the switching-function rows of
+    both states on one pattern and which of them measure a current (tolerance class), so that evaluating every
+    device's switching function and tolerance costs one sparse product, not a Python loop over the devices."""
+
+    def __init__(self, ckt):
+        self.ckt = ckt
+        pl = ckt.pl
+        n = len(pl)
+        self.st = np.fromiter((int(d.state) for d in pl), dtype=np.int8, count=n)
+        r, c, v0, v1, self.cur = switching_table(ckt)
+        shape = (n, ckt.N)
+        self.E0 = sp.csr_matrix((v0, (r, c)), shape=shape)
+        self.E1 = sp.csr_matrix((v1, (r, c)), shape=shape)
+
+    def g(self, x):
+        """Switching functions (n_pl,) of the present states at x."""
+        return np.where(self.st == 1, self.E1 @ x, self.E0 @ x)
+
+    def tol(self, x):
+        vs, is_ = _scales(self.ckt, x)
+        cur = np.where(self.st == 1, self.cur[1], self.cur[0])
+        return np.where(cur, 1e-9 * is_ + 1e-15, 1e-9 * vs + 1e-12)
+
+    def set(self, states):
+        self.st[:] = np.asarray(states, np.int8)
+        self.ckt.set_states(self.st)
+
+    def flip(self, k):
+        d = self.ckt.pl[k]
+        d.switch()
+        self.st[k] ^= 1
+        self.ckt.restamp([d])
+
+
+class _LowRankDC:
+    """DC solves G(s) x = u for state sets near a base set: one sparse LU of the base G0 and a
+    Woodbury correction on the rows of G that differ (a switched ideal diode changes its own branch row); more
+    than ``max_rank`` rows, or a near-singular capacitance matrix of the correction, refactor."""
+
+    def __init__(self, ckt, max_rank: int = 48):
+        self.ckt, self.max_rank = ckt, max_rank
+        self.lu = None
+        self.Zc = {}
+
+    def _refactor(self):
+        ckt = self.ckt
+        self.lu = _factor(ckt, ckt.G)
+        self.G0 = ckt.G.copy()
+        self.Zc = {}
+        self.factorizations = getattr(self, "factorizations", 0) + 1
+
+    def solve(self, u):
+        """x (N,) for the present states; SingularCircuitError when the state set is singular."""
+        import scipy.linalg as sla
+        ckt = self.ckt
+        if self.lu is None:
+            self._refactor()
+            return self.lu.solve(u)
+        D = (ckt.G - self.G0).tocsr()
+        D.eliminate_zeros()
+        rows = np.flatnonzero(np.diff(D.indptr) > 0)
+        if rows.size == 0:
+            return self.lu.solve(u)
+        if rows.size > self.max_rank:
+            self._refactor()
+            return self.lu.solve(u)
+        miss = [r for r in rows if r not in self.Zc]
+        if miss:
+            Em = np.zeros((ckt.N, len(miss)))
+            Em[miss, np.arange(len(miss))] = 1.0
+            Zm = self.lu.solve(Em)
+            for j, r in enumerate(miss):
+                self.Zc[r] = Zm[:, j]
+        V = D[rows]
+        Z = np.column_stack([self.Zc[r] for r in rows])
+        S = np.eye(rows.size) + V @ Z
+        S_lu = sla.lu_factor(S)
+        piv = np.abs(np.diag(S_lu[0]))
+        if not np.all(np.isfinite(piv)) or piv.min() <= 1e-12 * max(piv.max(), 1e-300):
+            self._refactor()            # raises SingularCircuitError when the state set itself is singular
+            return self.lu.solve(u)
+        def apply(b):
+            y = self.lu.solve(b)
+            return y - Z @ sla.lu_solve(S_lu, V @ y)
+        x = apply(u)
+        return x + apply(u - ckt.G @ x)           # one step of iterative refinement
+
+
+def _op_greedy_sparse(ckt, u, states, max_flips=None):
+    """``_op_greedy`` for many PL devices: the same single-flip rule (most violated device first, None on a
+    repeated state set, a singular one, or after ``max_flips``), with the switching functions and tolerances
+    vectorized (:class:`_Switches`) and each flipped state solved by a low-rank update of one LU
+    (:class:`_LowRankDC`) instead of a factorization per flip."""
+    sw = _Switches(ckt)
+    sw.set(states)
+    solver = _LowRankDC(ckt)
+    seen = {sw.st.tobytes()}
+    for _ in range(max_flips or 2 * len(ckt.pl) + 10):
+        try:
+            x = solver.solve(u)
+        except SingularCircuitError:
+            return None
+        g = sw.g(x)
+        tol = sw.tol(x)
+        bad = np.flatnonzero(g < -tol)
+        if not bad.size:
+            return x
+        k = int(bad[np.argmax(-g[bad] / tol[bad])])
+        sw.flip(k)
+        key = sw.st.tobytes()
         if key in seen:
             return None
         seen.add(key)

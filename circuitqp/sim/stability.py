@@ -68,20 +68,22 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
     (1/s): the eigenvalue rounding level of the fastest modes, or a growth slower than e per second."""
     if states is not None:
         ckt.set_states(states)
-    G = ckt.G
+    G, C = ckt.G, ckt.C
     if ckt.nl:
         if x_op is None:
             from circuitqp.sim.op import operating_point
             x_op = operating_point(ckt)
         _, J = ckt.nonlinear(x_op)
         G = G + J
+        if getattr(ckt, "qd", None):
+            C = C + ckt.charge(x_op)[1]        # junction (depletion + diffusion) capacitance at the operating point
     st = {d.name: int(d.state) for d in ckt.pl}
     if ckt.N > SPARSE_MIN_UNKNOWNS:
-        return _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol)
+        return _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, C=C)
     try:
-        red = reduce_descriptor(ckt, G, ckt.C)
+        red = reduce_descriptor(ckt, G, C)
     except HigherIndexError:
-        return _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol)
+        return _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, C=C)
     if red.r == 0:
         return Verdict(True, np.zeros(0, complex), [], st, 0, 0.0)
     lam, V = np.linalg.eig(red.A)
@@ -103,7 +105,7 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
     return Verdict(not unstable.any(), lam, modes, st, red.r, thr)
 
 
-def _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, max_unknowns: int = 3000) -> Verdict:
+def _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, max_unknowns: int = 3000, C=None) -> Verdict:
     """Verdict from the finite generalized eigenvalues of -G v = s C v (any index; dense, N <= max_unknowns)."""
     import scipy.linalg as sla
     from circuitqp.errors import SimulationError
@@ -111,7 +113,7 @@ def _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, max_unknowns: 
         raise SimulationError(f"stability of an index-2 circuit with {ckt.N} unknowns: the dense pencil "
                               f"eigenproblem is limited to {max_unknowns}")
     Gd = G.toarray() if hasattr(G, "toarray") else np.asarray(G)
-    Cd = ckt.C.toarray()
+    Cd = (ckt.C if C is None else C).toarray()
     (alpha, beta), V = sla.eig(-Gd, Cd, homogeneous_eigvals=True)
     fin = np.abs(beta) > 1e-12 * np.maximum(np.abs(alpha), 1e-300)
     cs = np.abs(Cd).max(initial=0.0)
@@ -140,17 +142,28 @@ def _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, max_unknowns: 
 
 SPARSE_MIN_UNKNOWNS = 1500   # above this many MNA unknowns the verdict uses sparse shift-invert Arnoldi
 SHIFTS = (0.0, 1e4, 1e6, 1e8)    # 1/s (real shifts: complex ones cost 20-60x more per solve here)
+MAX_RESTARTS = 30           # ARPACK restarts per shift
+FIRST_RESTARTS = 10         # a shift with no converged eigenvalue after this many restarts is dropped (see below)
 
 
-def _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, k: int = 6, shifts=SHIFTS) -> Verdict:
+def _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, k: int = 6, shifts=SHIFTS, C=None,
+                    first_restarts: int | None = FIRST_RESTARTS) -> Verdict:
     """Verdict from the eigenvalues of the pencil -G v = s C v nearest to each shift sigma (shift-invert Arnoldi
     on (G + sigma C)^-1 C, whose eigenvalue theta gives s = sigma - 1/theta; one sparse LU per shift). Partial
     by construction: a mode far from every shift can be missed, which is why the transient also checks the
-    waveform for divergence. ``dynamic_order`` is the number of distinct eigenvalues found."""
+    waveform for divergence. ``dynamic_order`` is the number of distinct eigenvalues found.
+
+    Each shift first runs ``first_restarts`` ARPACK restarts: converged there, the result is the one of a
+    ``MAX_RESTARTS`` run (the iteration is deterministic, the budget only truncates it); some eigenvalues
+    converged, the shift is rerun with the full budget (same start vector, so the same result as before); none
+    converged, the shift is dropped. On stable arrays the positive shifts converge nothing in all 30 restarts
+    (every mode lies in a dense cluster far from them; 1,000-variable array: ~750 solves per shift for no
+    eigenvalue, 55-60 % of the transient's time), so this is where the budget goes; ``first_restarts=None``
+    runs every shift with the full budget."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
     N = ckt.N
-    C = sp.csc_matrix(ckt.C)
+    C = sp.csc_matrix(ckt.C if C is None else C)
     Gc = sp.csc_matrix(G)
     lams, vecs = [], []
     for sigma in shifts:
@@ -161,9 +174,18 @@ def _analyze_sparse(ckt, G, st, top, max_modes, rel_tol, abs_tol, k: int = 6, sh
         dt = complex if isinstance(sigma, complex) else float
         op = spla.LinearOperator((N, N), matvec=lambda v, lu=lu: lu.solve(np.asarray(C @ v, dtype=dt)),
                                  dtype=dt)
+        def run(restarts, op=op, dt=dt):
+            return spla.eigs(op, k=min(k, N - 2), which="LM", tol=1e-8, maxiter=restarts,
+                             ncv=min(N - 1, max(4 * k, 30)), v0=np.ones(N, dtype=dt))
         try:
-            th, V = spla.eigs(op, k=min(k, N - 2), which="LM", tol=1e-8, maxiter=30,
-                              ncv=min(N - 1, max(4 * k, 30)), v0=np.ones(N, dtype=dt))
+            try:
+                th, V = run(first_restarts or MAX_RESTARTS)
+            except spla.ArpackNoConvergence as exc:
+                if first_restarts is None or first_restarts >= MAX_RESTARTS:
+                    raise
+                if exc.eigenvalues.size == 0:
+                    continue                             # nothing converges near this shift
+                th, V = run(MAX_RESTARTS)
         except spla.ArpackNoConvergence as exc:
             th, V = exc.eigenvalues, exc.eigenvectors
         except (ValueError, RuntimeError):

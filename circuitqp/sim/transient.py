@@ -333,7 +333,8 @@ class _Model:
 
     def x_at(self, Xi, W, Wd, Wdd, rows=None):
         """Unknowns (rows) from modal states Xi (r, T) and source values (m, T). Fewer than r columns without a
-        built ``OyV``: Oy @ (V @ Xi) (the same product, associated the cheap way)."""
+        built ``OyV``: Oy @ (V @ Xi) (the same product, associated the cheap way); otherwise Re(OyV Xi) as one
+        real product plus one over the complex modes only (``_re_product``)."""
         red = self.red
         if rows is None:
             out = red.Ow @ W + red.Od @ Wd + red.Odd @ Wdd
@@ -341,13 +342,30 @@ class _Model:
                 return out
             if self._OyV is None and Xi.shape[1] < self.r:
                 return out + red.Oy @ (self.V @ Xi).real
-            return out + (self.OyV @ Xi).real
+            return out + self._re_product(None, Xi)
         out = red.Ow[rows] @ W + red.Od[rows] @ Wd + red.Odd[rows] @ Wdd
         if not self.r:
             return out
         if self._OyV is None and Xi.shape[1] < self.r:
             return out + red.Oy[rows] @ (self.V @ Xi).real
-        return out + (self.OyV[rows] @ Xi).real
+        return out + self._re_product(rows, Xi)
+
+    def _re_product(self, rows, Xi):
+        """Re(OyV[rows] @ Xi) = Re(OyV) @ Re(Xi) - Im(OyV)[:, c] @ Im(Xi)[c] over the modes c whose output column
+        is complex (most modes of the arrays are real: their Im parts are exact zeros), one real product instead
+        of a complex one. The split of OyV is kept for the last ``rows`` array and OyV seen (by identity)."""
+        full = self.OyV
+        c = self.__dict__.get("_split_cache")
+        if c is None or c[0] is not rows or c[1] is not full:
+            M = full if rows is None else full[rows]
+            cx = np.flatnonzero(np.any(M.imag != 0, axis=0))
+            c = self._split_cache = (rows, full, np.ascontiguousarray(M.real), np.ascontiguousarray(M.imag[:, cx]),
+                                     cx)
+        _, _, Mr, Mi, cx = c
+        out = Mr @ Xi.real
+        if cx.size:
+            out -= Mi @ Xi.imag[cx]
+        return out
 
     def g_at(self, Xi, W, Wd, Wdd):
         out = self.Ew @ W + self.Ed @ Wd + self.Edd @ Wdd
@@ -422,75 +440,140 @@ class ExactEngine:
         c = self.ckt
         return c.w(t, 0), c.w(t, 1), c.w(t, 2), c.w(t, 3)
 
+    GREEDY_MAX = 16        # consistent(): state sets the greedy first try may evaluate
+    PIVOT_EXTRA = 32       # consistent(): least-index pivots allowed beyond 2 x (number of PL devices) ...
+    PIVOT_MAX = 200        # ... and never more than this many (each pivot is a reduction)
+    EXHAUSTIVE_MAX = 8     # consistent(): up to this many PL devices, every state set is tried before the fallback
+
+    def _violation(self, m, x, wv, rate_tol, tol):
+        """Full state x_f (N,) of the model's state set at the continuous state x, and the lexicographic
+        complementarity violation (n_pl,) of each switching function in units of its tolerance: -g/tol for the
+        value, -g'/rtol for the slope of a function within tolerance of zero (> 1 = violated)."""
+        w, wd, wdd, wddd = wv
+        red = m.red
+        y = red.y_from_x(x)
+        xf = red.x_of(y, w, wd, wdd)
+        yd = red.A @ y + red.B @ w + red.Bd @ wd
+        g = m.Ey @ y + m.Ew @ w + m.Ed @ wd + m.Edd @ wdd
+        gd = m.Ey @ yd + m.Ew @ wd + m.Ed @ wdd + m.Edd @ wddd
+        # slope tolerance: rounding level of the terms that make up gd, or a crossing of -tol only after
+        # 0.1 % of the run
+        aA, aB, aBd, aEy, aEw, aEd, aEdd = m.absolute()
+        yd_scale = aA @ np.abs(y) + aB @ np.abs(w) + aBd @ np.abs(wd)
+        gd_scale = aEy @ yd_scale + aEw @ np.abs(wd) + aEd @ np.abs(wdd) + aEdd @ np.abs(wddd)
+        rtol = np.maximum(rate_tol, 1e-7 * gd_scale)
+        return xf, np.maximum(-g / tol, np.where(g <= tol, -gd / rtol, 0.0))
+
     def consistent(self, t, x, tstop, tol):
-        """Make the state set consistent at time t given the continuous state x; returns (model, x_full)."""
+        """Make the state set consistent at time t given the continuous state x; returns (model, x_full).
+
+        The consistent state set is the solution of a linear complementarity problem over the piecewise-linear
+        devices (per device: current >= 0 when on, reverse voltage >= 0 when off; a function at zero must not
+        decrease: the lexicographic value-then-slope LCP). Each state set evaluated is one complementary basis
+        of that LCP (its basic solution is the switching functions of the set's reduced model, one cached
+        reduction), so the search never forms the LCP matrix. (1) A cheap greedy first try (flip every
+        violator, then the most violated device), at most ``GREEDY_MAX`` sets; (2) Murty's least-index
+        principal pivoting (flip the violated device of least index), which visits no basis twice and ends at
+        the solution whenever the LCP's matrix is a P-matrix, at most min(2 p + ``PIVOT_EXTRA``, ``PIVOT_MAX``)
+        pivots; (2b) with at most ``EXHAUSTIVE_MAX`` devices, every state set (2^p: a solution whenever one
+        exists); (3) where none finds a solution (no solution exists, e.g. a negative-resistance row with both states
+        inconsistent at the slope level, or a non-P / singular case): the set of least complementarity
+        violation sum max(0, viol - 1) among those evaluated, the stiff integrator's rule
+        (``counters["lcp_fallback"]``; a set that stays inconsistent then ends in the Zeno guard of ``run``,
+        and ``transient(method="auto")`` integrates with the stiff integrator). Never raises cycling; raises
+        SingularCircuitError only when every evaluated set is singular. docs/transient.md, "Consistent state"."""
         ckt = self.ckt
         orig = ckt.states()
-        seen = {orig}
-        flip_all, retried = True, False
-        w, wd, wdd, wddd = self._wvals(t)
+        wv = self._wvals(t)
         rate_tol = tol / (1e-3 * max(tstop, 1e-300))
-        prev, banned = None, set()
-        for _ in range(4 * len(ckt.pl) + 20):
-            try:
-                m = self.model(ckt.states())
-            except SingularCircuitError:
-                if prev is None:
-                    raise
-                # a degenerate state set (e.g. dependent active rows): go back and try another flip
-                banned.add(ckt.states())
-                ckt.set_states(prev)
-                m = self.model(prev)
-            red = m.red
-            y = red.y_from_x(x)
-            xf = red.x_of(y, w, wd, wdd)
-            yd = red.A @ y + red.B @ w + red.Bd @ wd
-            g = m.Ey @ y + m.Ew @ w + m.Ed @ wd + m.Edd @ wdd
-            gd = m.Ey @ yd + m.Ew @ wd + m.Ed @ wdd + m.Edd @ wddd
-            # slope tolerance: rounding level of the terms that make up gd, or a crossing of -tol only after
-            # 0.1 % of the run
-            aA, aB, aBd, aEy, aEw, aEd, aEdd = m.absolute()
-            yd_scale = aA @ np.abs(y) + aB @ np.abs(w) + aBd @ np.abs(wd)
-            gd_scale = aEy @ yd_scale + aEw @ np.abs(wd) + aEd @ np.abs(wdd) + aEdd @ np.abs(wddd)
-            rtol = np.maximum(rate_tol, 1e-7 * gd_scale)
-            viol = np.maximum(-g / tol, np.where(g <= tol, -gd / rtol, 0.0))
-            if not np.any(viol > 1.0):
-                return m, xf
-            prev = ckt.states()
-            if flip_all:
-                # simultaneous events (identical sub-circuits) are common: try flipping every violator first
-                flip_all = False
-                for k in np.flatnonzero(viol > 1.0):
-                    ckt.pl[k].switch()
-            else:
-                for k in np.argsort(-viol):
-                    if viol[k] <= 1.0:
-                        break
-                    cand = list(prev)
-                    cand[k] = 1 - cand[k]
-                    if tuple(cand) not in banned and tuple(cand) not in seen:
-                        break
-                ckt.pl[int(k)].switch()
-            key = ckt.states()
-            if key in seen:
-                if not retried:
-                    retried = True
-                    ckt.set_states(orig)
-                    seen = {orig}
-                    continue
-                bad = [ckt.pl[j].name for j in np.flatnonzero(viol > 1.0)[:6]]
-                raise SimulationError(f"no consistent switch state at t = {t:.6g} s (cycling among "
-                                      f"{', '.join(bad)}); nets: {', '.join(self._nets(bad))}")
-            seen.add(key)
-            ckt.set_states(key)
-        raise SimulationError(f"no consistent switch state at t = {t:.6g} s")
+        evals = {}
+        first_err = []
 
-    def _nets(self, names):
-        out = []
-        for n in names:
-            d = self.ckt.device(n)
-            out.extend(net for net in d.nets if net != "0")
-        return list(dict.fromkeys(out))
+        def ev(key):
+            if key not in evals:
+                try:
+                    m = self.model(key)
+                except SingularCircuitError as exc:
+                    first_err.append(exc)
+                    evals[key] = None
+                else:
+                    evals[key] = (m,) + self._violation(m, x, wv, rate_tol, tol)
+            return evals[key]
+
+        def flipped(key, ks):
+            s = list(key)
+            for k in ks:
+                s[k] = 1 - s[k]
+            return tuple(s)
+
+        def first_regular(cur, order, excluded):
+            """The first single flip of ``cur`` along ``order`` that is not excluded and not singular."""
+            for k in order:
+                cand = flipped(cur, [int(k)])
+                if cand not in excluded and ev(cand) is not None:
+                    return cand
+            return None
+
+        start = orig
+        if ev(orig) is None:
+            # a singular set (a diode loop, a diode across a source): start from all off, else from a regular
+            # single flip, preferring to switch a conducting device off
+            on_first = sorted(range(len(orig)), key=lambda k: -orig[k])
+            zero = tuple(0 for _ in orig)
+            start = zero if ev(zero) is not None else first_regular(orig, on_first, ())
+        found = None
+        # (1) greedy first try
+        cur, seen, flip_all = start, {start}, True
+        for _ in range(self.GREEDY_MAX if start is not None else 0):
+            e = ev(cur)
+            bad = np.flatnonzero(e[2] > 1.0)
+            if not bad.size:
+                found = cur
+                break
+            nxt = None
+            if flip_all:                  # simultaneous events (identical sub-circuits): flip every violator first
+                flip_all = False
+                cand = flipped(cur, bad)
+                if cand not in seen and ev(cand) is not None:
+                    nxt = cand
+            if nxt is None:
+                nxt = first_regular(cur, bad[np.argsort(-e[2][bad], kind="stable")], seen)
+            if nxt is None:
+                break
+            seen.add(nxt)
+            cur = nxt
+        if found is None and start is not None:
+            # (2) Murty's least-index principal pivoting (a singular flip: the next violated index)
+            self.counters["lcp_pivoting"] = self.counters.get("lcp_pivoting", 0) + 1
+            cur, visited = start, set()
+            for _ in range(min(2 * len(ckt.pl) + self.PIVOT_EXTRA, self.PIVOT_MAX)):
+                bad = np.flatnonzero(ev(cur)[2] > 1.0)
+                if not bad.size:
+                    found = cur
+                    break
+                visited.add(cur)
+                cur = first_regular(cur, bad, visited)
+                if cur is None:
+                    break                 # every flip repeats a basis or is singular: not a P-matrix LCP
+        if found is None and len(ckt.pl) <= self.EXHAUSTIVE_MAX:
+            # (2b) few devices: every complementary basis (a solution is found whenever one exists)
+            import itertools
+            for key in itertools.product((0, 1), repeat=len(ckt.pl)):
+                e = ev(key)
+                if e is not None and not np.any(e[2] > 1.0):
+                    found = key
+                    break
+        if found is None:
+            # (3) no solution found: the set of least violation among those evaluated
+            ok = [(float(np.maximum(e[2] - 1.0, 0.0).sum()), i, k) for i, (k, e) in enumerate(evals.items())
+                  if e is not None]
+            if not ok:
+                raise first_err[0]
+            found = min(ok)[2]
+            self.counters["lcp_fallback"] = self.counters.get("lcp_fallback", 0) + 1
+        m, xf, _ = evals[found]
+        self.model(found)                 # the circuit's stamped states follow the chosen set
+        return m, xf
 
     # ---------------------------------------------------------------------------------------------------
     def run(self, t_out: np.ndarray, x0: np.ndarray, rows_out: np.ndarray, v_limit: float = V_LIMIT):
@@ -999,6 +1082,7 @@ def uic_state(ckt: Circuit, netlist) -> tuple:
             raise InputError(f".ic: node {n!r} is not in the circuit")
         x0[ckt.index[n]] = v
     q0 = ckt.C @ x0
+    cur = []
     for name, ic in dev.items():
         d = ckt.device(name)
         if d.ic_kind == "voltage":
@@ -1016,8 +1100,11 @@ def uic_state(ckt: Circuit, netlist) -> tuple:
                 x0[b] = -ic
         elif d.ic_kind == "current" and d.find_branch() is not None:
             j = d.find_branch()
-            q0[j] += -d.value * (ic - x0[j])
             x0[j] = ic
+            cur.append(j)
+    if cur:      # flux rows from every inductor current at once: a K coupling puts M i2 into L1's flux row
+        cur = np.asarray(cur)
+        q0[cur] = (ckt.C @ x0)[cur]
     return x0, q0
 
 
@@ -1103,13 +1190,16 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     if ckt.nl and not engine(method).smooth:
         raise InputError(f"method {method!r} needs ideal (piecewise-linear) devices only; this netlist has smooth "
                          f"nonlinear devices ({', '.join(d.name for d in ckt.nl[:4])}); use method='bdf'")
+    if getattr(ckt, "qd", None) and not engine(method).charges:
+        raise InputError(f"method {method!r} does not model junction charge (CJO/TT) of "
+                         f"{', '.join(d.name for d in ckt.qd[:4])}; use method='bdf' or 'auto'")
     t_full = output_grid(step, stop, 0.0)
     if start > 0:
         # integrate from 0, output on start, start + step, ..., stop only (SPICE's TSTART)
         t_out_grid = output_grid(step, stop, start)
         t_full = np.concatenate([t_full[t_full < start * (1 - 1e-12)], t_out_grid])
     q0 = None
-    t_op = _time.perf_counter()
+    t_op, c_op = _time.perf_counter(), _time.process_time()
     has_ic = bool(initial_conditions(netlist, uic)[0] or initial_conditions(netlist, uic)[1])
     if uic:
         x0, q0 = uic_state(ckt, netlist)
@@ -1121,8 +1211,8 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         x0 = operating_point_ic(ckt, netlist, 0.0)
     else:
         x0 = operating_point(ckt, 0.0)
-    t_op = _time.perf_counter() - t_op
-    t_int = _time.perf_counter()
+    t_op, c_op = _time.perf_counter() - t_op, _time.process_time() - c_op
+    t_int, c_int = _time.perf_counter(), _time.process_time()
     rows = np.arange(ckt.n_nets) if nodes is None else _net_rows(ckt, nodes)
     vrows = [d.find_branch() for d in ckt.devices if d.branch_kind == "source"] if branches else []
     rows_out = np.concatenate([rows, np.array(vrows, int)]).astype(int)
@@ -1150,7 +1240,7 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         spec = engine(spec.fallback)
         ckt.set_states(s0)                      # the initial diode states
     method = spec.result_label
-    t_int = _time.perf_counter() - t_int
+    t_int, c_int = _time.perf_counter() - t_int, _time.process_time() - c_int
     keep = t_full >= start * (1 - 1e-12) if start > 0 else np.ones(t_full.size, bool)
     t_res = t_full[keep]
     Y = Y[:, keep]
@@ -1168,9 +1258,10 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     if stability and (not ckt.nl or np.all(np.isfinite(xend))):
         from circuitqp.sim.stability import analyze
         # piecewise-linear: the final diode-state set; smooth devices: linearized at the final state
-        t_v = _time.perf_counter()
+        t_v, c_v = _time.perf_counter(), _time.process_time()
         verdict = analyze(ckt, states=ckt.states(), x_op=xend if ckt.nl else None)
         res.counters["verdict_s"] = _time.perf_counter() - t_v
+        res.counters["verdict_cpu_s"] = _time.process_time() - c_v
         res.modes = verdict.unstable_modes()
         if not verdict.stable:
             stable = False
@@ -1178,6 +1269,7 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
                 res.message = verdict.summary()
     res.stable = stable
     res.counters["op_s"], res.counters["integrate_s"] = t_op, t_int
+    res.counters["op_cpu_s"], res.counters["integrate_cpu_s"] = c_op, c_int     # CPU time (shared machines)
     if stable and not info["diverged"]:
         from circuitqp.sim.metrics import settling_time
         ro = getattr(netlist, "readout", None)

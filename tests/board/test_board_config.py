@@ -24,13 +24,14 @@ def test_reference_preset_is_the_reference_design():
     assert BoardConfig.reference(tol=0.02).tol == 0.02
 
 
-def test_defaults_are_the_previous_board():
-    prev = BoardConfig.previous()
-    assert prev == BoardConfig() == board_config(PREVIOUS_REFERENCE)
+def test_defaults_are_the_reference_board_and_previous_differs():
+    ref, prev = BoardConfig.reference(), BoardConfig.previous()
+    assert ref == BoardConfig() and prev == board_config(PREVIOUS_REFERENCE)
     assert prev.part == PREVIOUS_REFERENCE["part"] and prev.comp == PREVIOUS_REFERENCE["nic_comp"]
     nl = realize_board(prev)
     assert "nic_comp_z" not in nl.meta["realization"]                 # 1 nF across R2, no C_Z
-    assert _values(nl) != _values(realize_board(BoardConfig.reference()))
+    assert "nic_comp_z" in realize_board(ref).meta["realization"]
+    assert _values(nl) != _values(realize_board(ref))
 
 
 def test_dynamic_rows_are_compensated_for_their_rheostat_ratio():
@@ -55,11 +56,12 @@ def test_bad_compensation_or_margin_is_refused(kw):
         BoardConfig(**kw)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="event-driven engine: no consistent switch state at t = 0 (cycling among "
-                   "DUN0_WL, DR11) on the REFERENCE board; the blocker of making it the default (docs/board.md)")
 def test_reference_board_general_engine_takes_a_diode_switching_step():
     """The step of tests/board/test_board.py::test_closed_form_event_path_equals_the_event_driven_engine (a CBF
-    row becomes active, then inactive) on the REFERENCE board, by the event-driven engine alone (fast=False)."""
+    row becomes active, then inactive) on the REFERENCE board, by the event-driven engine alone (fast=False).
+    It used to end in "no consistent switch state at t = 0 (cycling among DUN0_WL, DR11)": DR11 has no
+    consistent state at the slope level there, and ``ExactEngine.consistent`` now takes the least-violation set
+    (tests/sim/test_consistent_state.py)."""
     rng = np.random.default_rng(5)
     K = 4
     h, A, b = mav_like_qp(rng, BoardConfig().h_design, K, push=None)

@@ -105,6 +105,24 @@ def test_secular_rank1_update_is_an_eigendecomposition(seed, scale):
     assert max(np.abs(ev - m).min() for m in mu) <= 1e-12 * nrm
 
 
+@settings(max_examples=200, deadline=None)
+@given(lam=st.lists(st.integers(-3, 3), min_size=2, max_size=4), data=st.data())
+def test_secular_rank1_reports_degenerate_updates_and_never_raises(lam, data):
+    """Small-integer spectra and perturbations (exact zeros and cancellations: coinciding poles, w_i = 0, 1 + h = 0
+    — a flight on board 11 raised ZeroDivisionError in the compiled kernel): a status, never an exception. (Near a
+    pole a status-0 answer can still be inaccurate: ``Board._modal_update`` checks every update's residual and
+    falls back to a full eigendecomposition.)"""
+    r = len(lam)
+    ints = st.lists(st.integers(-2, 2), min_size=r, max_size=r)
+    lam = np.asarray(lam, complex)
+    p, q = np.asarray(data.draw(ints), complex), np.asarray(data.draw(ints), complex)
+    X, Y = np.empty((r, r), complex), np.empty((r, r), complex)
+    mu, s = np.empty(r, complex), np.empty(r, complex)
+    status, kc = secular_rank1(lam, p, q, 60, X, Y, mu, s)
+    assert status in (0, 1, 2, 3)
+    assert (status == 0) == bool(np.isfinite(kc))
+
+
 def test_closed_form_kernel_equals_the_numpy_formulas():
     rng = np.random.default_rng(23)
     r, n, m, ne, no = 7, 11, 3, 5, 2

@@ -50,3 +50,29 @@ def test_demo_table_i_line_is_the_board_simulation():
     assert ref["time_ms"] == pytest.approx(sum(v for k, v in b.items() if k != "total"))
     st = np.where(np.isnan(f["settling_s"]), np.inf, f["settling_s"])
     assert b["settle"] == pytest.approx(1e3 * float(np.quantile(st, 0.95, method="higher")))
+
+
+def test_demo_settling_is_over_the_steps_that_moved():
+    """A hover moves nothing: the demo says so instead of printing a zero settling time; otherwise the figures are
+    over the steps that moved an ADC net (NaN = not settled counts as moved and as +inf)."""
+    from circuitqp.demo import settling_moved
+    hover = settling_moved(np.zeros(50))
+    assert hover["moved"] == 0 and hover["median_s"] is None and hover["p95_s"] is None
+    st = np.array([0.0] * 30 + [1e-5, 2e-5, 4e-5, np.nan])
+    s = settling_moved(st)
+    moved = np.array([1e-5, 2e-5, 4e-5, np.inf])
+    assert (s["steps"], s["moved"], s["not_settled"]) == (34, 4, 1)
+    assert s["median_s"] == float(np.quantile(moved, 0.5, method="higher"))
+    assert s["p95_s"] is None and s["max_s"] == 4e-5            # the p95 step did not settle: no number
+
+
+def test_demo_table_i_line_counts_each_steps_digipot_writes():
+    from circuitqp.control.timing import interface_times, table_i_from_board
+    from circuitqp.demo import table_i_line
+    st = np.array([0.0] * 18 + [1e-4, 2e-4])
+    pots = np.array([77] + [0] * 17 + [3, 5])
+    row, line = table_i_line(st, pots_written=pots)
+    assert row == table_i_from_board(st, pots_written=pots)
+    it = interface_times()
+    assert row["time_ms"] == pytest.approx(1e3 * (it.step_s(5) + 2e-4))          # the p95 step: index 19
+    assert f"{row['pots_written']} digipot writes" in line and "over all 20 steps" in line

@@ -73,11 +73,6 @@ def test_read_back_equals_in_memory_realization(board):
     assert np.abs(xa - xb).max() <= 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known discrepancy (issue 11/13 notes): the settled board deck differs native vs ngspice by ~1.8 mV at NIC rows "
-    "whose op-amp outputs sit near 2.3 V (c3 2.11765 vs 2.11600 V, n3_o 2.32942 vs 2.32760 V at 3 ms); the same "
-    "1.79 mV was measured on the previous design once settled — its 1 nF NICs were still moving at this 100 us stop, "
-    "the fast REFERENCE board is settled by then. Cause not found yet."))
 def test_deck_against_ngspice(board):
     design, out, text = board
     nat = transient(read_spice(out), STEP, STOP)

@@ -163,10 +163,14 @@ def test_compare_is_computed_from_the_flights():
 
 def test_small_run_end_to_end_and_resume_from_the_cache(tmp_path):
     out, cache = tmp_path / "val", tmp_path / "cache"
-    s = V.validate_model(2, seed=3, duration=0.25, out=str(out), scheduler="inline", cache=str(cache))
+    s = V.validate_model(2, seed=3, duration=0.25, out=str(out), scheduler="inline", cache=str(cache),
+                         calibration_boards=2)
     assert sorted(p.name for p in out.iterdir()) == ["barrier_margin.png", "error_model.json", "report.md",
                                                    "summary.json"]
     assert s["board_seeds"] == [3, 4] and s["cached_flights"] == 0
+    assert s["calibration_seeds"] == [V.CAL_SEED, V.CAL_SEED + 1] and s["set_variants"] == \
+        [V.variant_name(v) for v in V.SET_VARIANTS] and set(s["set_variants"]) <= set(s["variants"])
+    assert s["needed"] in s["set_variants"] + [None] and s["design"] in ("previous", "reference", "custom")
     circ = s["_flights"]["circuit"]
     for i, f in enumerate(circ):
         assert f["seed"] == 3 + i and f["err"].shape == (250, 3)
@@ -175,7 +179,9 @@ def test_small_run_end_to_end_and_resume_from_the_cache(tmp_path):
     for k in s["variants"]:
         c = V.compare(circ, s["_flights"]["models"][k], s["ranges"])
         assert _same(s["comparison"][k], {"ok": c["ok"], "distribution": c["distribution"]})
-    again = V.validate_model(2, seed=3, duration=0.25, scheduler="inline", cache=str(cache))
+    again = V.validate_model(2, seed=3, duration=0.25, scheduler="inline", cache=str(cache),
+                             calibration_boards=2)
+    assert again["cached_replays"] == 2
     assert again["cached_flights"] == 2
     for a, b in zip(again["_flights"]["circuit"], circ):
         np.testing.assert_array_equal(a["err"], b["err"])
@@ -193,7 +199,9 @@ def test_bad_arguments_are_refused_before_work(tmp_path):
     for kw, match in ((dict(boards=1), "boards"), (dict(boards=2, duration=0.1), "duration"),
                       (dict(boards=2, duration=-1.0), "duration"), (dict(boards=2, seed=-1), "seed"),
                       (dict(boards=2, scheduler="cluster"), "scheduler"), (dict(boards=2, workers=0), "workers"),
-                      (dict(boards=2, error_model=str(tmp_path / "none.json")), "error-model")):
+                      (dict(boards=2, error_model=str(tmp_path / "none.json")), "error-model"),
+                      (dict(boards=2, calibration_seed=1), "calibration-seed"),
+                      (dict(boards=2, calibration_boards=1), "calibration-boards")):
         with pytest.raises(V.ValidateError, match=match):
             V.validate_model(out=str(tmp_path / "o"), **kw)
     assert not (tmp_path / "o").exists()

@@ -52,11 +52,17 @@ VALUED = [k for k, s in KIND.items() if s.value != "none"]
 @given(kind=st.sampled_from(VALUED), value=st.floats(1e-12, 1e9), neg=st.booleans())
 def test_a_card_written_from_the_table_reads_back_the_same(kind, value, neg):
     spec = KIND[kind]
+    if spec.value == "coupling":            # a coupling coefficient lies in [-1, 1]
+        value = value / (1.0 + value)
     if neg and spec.value != "positive":
         value = -value
-    nodes = tuple(f"n{i}" for i in range(spec.n_pins - 1)) + ("0",)
+    nodes = tuple(f"n{i}" for i in range(spec.n_pins - 1)) + ("0",) if spec.n_pins else ()
     nl = Netlist(title="t")
-    c = nl.add(Component(kind, f"{kind}x", nodes, value))
+    refs = tuple(f"L{i}r" for i in range(spec.refs))      # K: the inductors it couples, in the deck too
+    for r in refs:
+        nl.add(Component("L", r, (r.lower(), "0"), 1e-6))
+        nl.add(Component("R", f"R{r}", (r.lower(), "0"), 1e3))
+    c = nl.add(Component(kind, f"{kind}x", nodes, value, meta={"refs": refs} if refs else {}))
     for n in nodes:   # give every node a DC path so the deck is a complete circuit text
         if n != "0":
             nl.add(Component("R", f"R{n}", (n, "0"), 1e3))

@@ -304,9 +304,12 @@ V2 k 0 DC 0.3
     assert np.abs(nat.node("a") - ref.node("a")).max() < TOL
 
 
-@pytest.mark.parametrize("model,what", [("D(IS=1e-14 CJO=2p)", "CJO"), ("D(IS=1e-14 TT=5n)", "TT"),
-                                        ("D(IS=1e-14 BV=50 IBV=1e-10)", "BV")])
+@pytest.mark.parametrize("model,what", [("D(IS=1e-14 CJO=2p M=0.95)", "M"), ("D(IS=1e-14 TT=-5n)", "TT"),
+                                        ("D(IS=1e-14 BV=-50 IBV=1e-10)", "BV"), ("D(IS=1e-14 LEVEL=3)", "LEVEL"),
+                                        ("D(IS=1e-14 FC=0.99)", "FC")])
 def test_unmodelled_diode_parameters_are_refused_naming_the_card(tmp_path, model, what):
+    # CJO/VJ/M/FC/TT/BV/IBV are modelled (tests/sim/test_crossval_devices.py); what SPICE itself would not accept
+    # (M, FC beyond ngspice's limits, negative TT/BV) or another diode level is refused naming the element
     from circuitqp.errors import NetlistError
     path, _ = deck(tmp_path, f"t\nV1 a 0 DC 1\nR1 a b 1k\nDX1 b 0 dm\n.model dm {model}\n.tran 1n 10n\n.end\n")
     with pytest.raises(NetlistError, match=f"DX1.*{what}"):
