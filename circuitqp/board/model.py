@@ -975,7 +975,10 @@ class Board:
                 Y, x, info = eng.run(t_loc, x, rows)
                 self._count("engine_events", eng.counters["events"] - ev0)
             except SimulationError as exc:
-                return self._sim_failed(exc)
+                try:
+                    Y, x, info = self._integrate_window(t_loc, x, rows)
+                except SimulationError:
+                    return self._sim_failed(exc)
             self.counters["windows"] += 1
             if info["diverged"]:
                 stable = False
@@ -1006,9 +1009,17 @@ class Board:
         self.counters["steps"] += 1
         return self._result(x, settled_at, stable, t0)
 
+    def _integrate_window(self, t_loc, x, rows):
+        """One window on the stiff integrator (``circuitqp.sim.integrator.StiffEngine``: the same circuit, sources and
+        state, the terminating switching rule) when the event-driven engine gives up (Zeno/chattering, no consistent
+        state), as ``transient(method="auto")`` falls back; (Y (len(rows), T), x_end (N,), info)."""
+        from circuitqp.sim.integrator import StiffEngine
+        self._count("integrator_windows")
+        return StiffEngine(self.ckt).integrate(np.asarray(t_loc, float), np.asarray(x, float), rows)
+
     def _sim_failed(self, exc) -> dict:
-        """The event-driven engine gave up (e.g. no consistent switch state): the step is reported not stable with
-        the message, and the board restarts from the DC operating point of its present settings."""
+        """The event-driven engine and the stiff integrator both gave up on a window: the step is reported not stable
+        with the message, and the board restarts from the DC operating point of its present settings."""
         from circuitqp.sim.op import operating_point
         self._hold_sources()
         self.counters["sim_failed"] = self.counters.get("sim_failed", 0) + 1

@@ -72,3 +72,39 @@ def test_reference_board_general_engine_takes_a_diode_switching_step():
     for bb in (b_act, b):
         r = bd.step(bd.program(h, A, bb), 100e-6, settle_stop=False)
         assert r["stable"], r.get("message")
+
+
+def test_a_window_the_event_driven_engine_gives_up_runs_on_the_stiff_integrator(monkeypatch):
+    """When the event-driven engine raises (a flight of reference board 2 once hit "switching does not advance
+    (Zeno/chattering)"), the window runs on the stiff integrator instead of restarting the board from DC: the
+    same two diode-switching steps as above, every window forced onto the integrator, give the event-driven
+    answers to the integrator's tolerance, stable, with no DC restart."""
+    from circuitqp.errors import SimulationError
+    rng = np.random.default_rng(5)
+    h, A, b = mav_like_qp(rng, BoardConfig().h_design, 4, push=None)
+    b_act = b.copy()
+    b_act[0] = -8.0
+    boards = [Board(BoardConfig.reference(), seed=13, fast=False) for _ in range(2)]
+    for bd in boards:
+        bd.reset(bd.program(h, A, b))
+    forced = boards[1]
+    eng_cls = type(forced._engine(forced.program(h, A, b).key))
+
+    def give_up(self, *a, **k):
+        if self.board_forced:
+            raise SimulationError("switching does not advance (forced by the test)")
+        return orig_run(self, *a, **k)
+
+    orig_run = eng_cls.run
+    monkeypatch.setattr(eng_cls, "board_forced", False, raising=False)
+    monkeypatch.setattr(eng_cls, "run", give_up)
+    for bb in (b_act, b):
+        ra = boards[0].step(boards[0].program(h, A, bb), 100e-6, settle_stop=False)
+        monkeypatch.setattr(eng_cls, "board_forced", True, raising=False)
+        rb = forced.step(forced.program(h, A, bb), 100e-6, settle_stop=False)
+        monkeypatch.setattr(eng_cls, "board_forced", False, raising=False)
+        assert ra["stable"] and rb["stable"], rb.get("message")
+        scale = max(1.0, np.abs(ra["x_exact"]).max())
+        assert np.abs(rb["x_exact"] - ra["x_exact"]).max() < 1e-4 * scale
+    assert forced.counters.get("integrator_windows", 0) >= 2
+    assert forced.counters.get("sim_failed", 0) == 0

@@ -59,3 +59,15 @@ def opamp_circuits():
         MacroBuilder(nl, PARTS["OPA2365"]).nic("x1", "p", "0", 1 / 10e3, port=port, ratio=0.1, c_comp=cc)
         out.append((f"nic_{port}", nl, 1e-9, 4e-6, 1e-10))
     return out
+
+
+def chatter_netlist() -> Netlist:
+    """Two ideal diodes in anti-series with a negative resistor (the reference board's DR11 at t = 0): at zero
+    current the on state has a falling current and the off state a forward-going voltage, so some instants have no
+    consistent state set at the slope level."""
+    return Netlist(title="chatter", components=[
+        K("V", "V1", ("in", "0"), 0.0, wave=("PWL", [(0.0, 0.0), (1e-6, 1.0), (2e-6, -1.0)])),
+        K("R", "R1", ("in", "a"), 1e3), K("C", "C1", ("a", "0"), 1e-12),
+        K("D", "D1", ("a", "b"), model="DI"), K("D", "D2", ("0", "b"), model="DI"),
+        K("G", "GN", ("b", "0", "b", "0"), -2e-3), K("R", "R2", ("b", "0"), 400.0),
+        K("C", "C2", ("b", "0"), 1e-12)], models={"DI": ("D", {"N": 1e-6})})

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from circuitqp.errors import InputError, SimulationError, SingularCircuitError
 from circuitqp.netlist.ir import Component as K
 from circuitqp.netlist.ir import Netlist
+from simcircuits import chatter_netlist
 from circuitqp.sim.events import _event_tols, _scales
 from circuitqp.sim.mna import Circuit
 from circuitqp.sim.transient import ExactEngine, operating_point, transient
@@ -140,12 +141,7 @@ def test_a_state_without_consistent_set_falls_back_instead_of_cycling():
     state has a falling current and its off state a forward-going voltage, so no state set is consistent at the
     slope level. consistent() returns the least-violation set (counted) instead of raising cycling, and
     transient(method="auto") completes."""
-    nl = Netlist(title="chatter", components=[
-        K("V", "V1", ("in", "0"), 0.0, wave=("PWL", [(0.0, 0.0), (1e-6, 1.0), (2e-6, -1.0)])),
-        K("R", "R1", ("in", "a"), 1e3), K("C", "C1", ("a", "0"), 1e-12),
-        K("D", "D1", ("a", "b"), model="DI"), K("D", "D2", ("0", "b"), model="DI"),
-        K("G", "GN", ("b", "0", "b", "0"), -2e-3), K("R", "R2", ("b", "0"), 400.0),
-        K("C", "C2", ("b", "0"), 1e-12)], models={"DI": ("D", {"N": 1e-6})})
+    nl = chatter_netlist()
     res = transient(nl, 1e-8, 3e-6, method="auto")
     assert res.completed
     assert np.all(np.isfinite(res.node("a")))

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from circuitqp.errors import InputError, SimulationError, SingularCircuitError
 from circuitqp.netlist.ir import Component as K
 from circuitqp.netlist.ir import Netlist
+from simcircuits import chatter_netlist
 from circuitqp.netlist.spice_reader import read_spice
 from circuitqp.sim.integrator import FactorCache, StiffEngine
 from circuitqp.sim.mna import Circuit
@@ -206,12 +207,7 @@ def test_switching_rule_terminates_with_bounded_work(nl):
 def test_a_diode_pair_without_consistent_state_is_integrated_not_refused():
     """Two ideal diodes in anti-series with a negative resistor: from rest some steps have no consistent state set
     within tolerance; the rule accepts the least-violating one (counted) instead of raising."""
-    nl = Netlist(title="chatter", components=[
-        K("V", "V1", ("in", "0"), 0.0, wave=("PWL", [(0.0, 0.0), (1e-6, 1.0), (2e-6, -1.0)])),
-        K("R", "R1", ("in", "a"), 1e3), K("C", "C1", ("a", "0"), 1e-12),
-        K("D", "D1", ("a", "b"), model="DI"), K("D", "D2", ("0", "b"), model="DI"),
-        K("G", "GN", ("b", "0", "b", "0"), -2e-3), K("R", "R2", ("b", "0"), 400.0),
-        K("C", "C2", ("b", "0"), 1e-12)], models={"DI": ("D", {"N": 1e-6})})
+    nl = chatter_netlist()
     res = transient(nl, 1e-8, 3e-6, method="bdf")
     assert res.completed
     assert np.all(np.isfinite(res.node("a")))
