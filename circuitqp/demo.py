@@ -119,7 +119,8 @@ def _board(out_dir: str, quick: bool, report: dict) -> None:
           f"{f['wall_s'] + f['build_s']:.3g} s on a shared machine)")
     print(f"    answers: {stat['optimal']} of {n} steps passed the MCU's row check (violation <= 0.5 m/s^2, "
           f"BoardCircuitBackend.check_tol) and were used; {stat['infeasible']} failed it and "
-          f"{stat['unstable']} were unstable steps (the board's transient gave up and restarted from its DC point): "
+          f"{stat['unstable']} were reported not stable by the board's transient (a diverging waveform, an "
+          f"unstable mode at the step's end state or a window no engine finished): "
           f"the loop took its relaxed fallback there" + (f"; {other} other" if other else ""))
     sm = settling_moved(f["settling_s"])
     ms = lambda v: "n/a (not settled)" if v is None else f"{v * 1e3:.3g} ms"
@@ -205,6 +206,9 @@ def _mav(out_dir: str, quick: bool, report: dict) -> None:
 
 
 def _report(out_dir: str, quick: bool, report: dict) -> None:
+    import shutil
+
+    from circuitqp.analysis.montecarlo import ResumeMismatchError
     from circuitqp.analysis.report import report as run_report
     from circuitqp.control.qp_builder import mav_qp_example
     from circuitqp.io.json_io import save_json
@@ -213,7 +217,14 @@ def _report(out_dir: str, quick: bool, report: dict) -> None:
     prob = os.path.join(out_dir, "mav_clf_cbf_qp.json")
     save_json(mav_qp_example(), prob)
     print(f"  accuracy report: {prob}, {n} samples -> {sub}")
-    s = run_report(prob, sub, samples=n, no_progress=True)
+    try:
+        s = run_report(prob, sub, samples=n, no_progress=True)
+    except ResumeMismatchError as exc:
+        # the demo's own folder holds samples of another configuration (an earlier version or design): the demo
+        # owns out/demo/report_mav, so it starts that report anew rather than failing or mixing configurations
+        print(f"    {sub} held another configuration's samples ({exc}); starting the report anew")
+        shutil.rmtree(sub)
+        s = run_report(prob, sub, samples=n, no_progress=True)
     report["report/mav"] = s
     st = s.get("settling_time_s") or {}
     def g(v, unit=""):
