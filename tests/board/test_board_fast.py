@@ -24,6 +24,19 @@ def _close(red_a, red_b, rtol):
             assert np.abs(a - b).max() <= rtol * max(np.abs(b).max(), 1e-300), f
 
 
+def _check_mixed_codes(bd, p1, p2, sel, states):
+    """Program p2's codes with the entries ``sel`` taken from p1: the reduction of ``states`` is a new parametric
+    model (not a fresh reduction) and equals a fresh reduction of the circuit to 1e-12."""
+    codes = p2.codes.copy()
+    codes[sel] = p1.codes[sel]
+    bd.apply(type(p1)(codes=codes, dac=p2.dac, kappa=p2.kappa, clamped=[], key=codes.tobytes()))
+    bd.ckt.set_states(states)
+    n0 = bd.counters.get("param_models", 0)
+    got = bd._reduced(states)
+    assert bd.counters["param_models"] == n0 + 1
+    _close(got, bd.ckt.reduce(), 1e-12)
+
+
 def test_parametric_reduction_equals_a_fresh_reduction():
     rng = np.random.default_rng(21)
     bd = Board(BoardConfig(), seed=3)
@@ -40,15 +53,7 @@ def test_parametric_reduction_equals_a_fresh_reduction():
     bd._reduced(states)
     moved = np.flatnonzero(p1.codes != p2.codes)
     for sel in (moved[::2], moved[1::2]):
-        codes = p2.codes.copy()
-        codes[sel] = p1.codes[sel]
-        prog = type(p1)(codes=codes, dac=p2.dac, kappa=p2.kappa, clamped=[], key=codes.tobytes())
-        bd.apply(prog)
-        ckt.set_states(states)
-        n0 = bd.counters.get("param_models", 0)
-        got = bd._reduced(states)
-        assert bd.counters["param_models"] == n0 + 1
-        _close(got, ckt.reduce(), 1e-12)
+        _check_mixed_codes(bd, p1, p2, sel, states)
 
 
 def test_parametric_reduction_with_a_conducting_row():
@@ -69,15 +74,7 @@ def test_parametric_reduction_with_a_conducting_row():
     bd._reduced(states)
     moved = np.flatnonzero(p1.codes != p2.codes)
     assert any(bd.pot_names[i].startswith("RS0_") for i in moved)
-    codes = p2.codes.copy()
-    codes[moved[::2]] = p1.codes[moved[::2]]
-    prog = type(p1)(codes=codes, dac=p2.dac, kappa=p2.kappa, clamped=[], key=codes.tobytes())
-    bd.apply(prog)
-    ckt.set_states(states)
-    n0 = bd.counters.get("param_models", 0)
-    got = bd._reduced(states)
-    assert bd.counters["param_models"] == n0 + 1
-    _close(got, ckt.reduce(), 1e-12)
+    _check_mixed_codes(bd, p1, p2, moved[::2], states)
 
 
 @settings(max_examples=25, deadline=None)

@@ -161,6 +161,16 @@ def _write(tmp_path, text, name="bad.json"):
     return p
 
 
+def _assert_load_fails(p, exc, words):
+    """load_problem(p) raises ``exc`` whose message names the file and contains every one of ``words``."""
+    with pytest.raises(exc) as ei:
+        load_problem(p)
+    msg = str(ei.value)
+    assert str(p) in msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
 @pytest.mark.parametrize("text, exc, words", [
     ('{"H": [[1]], "name": "x"}', ProblemFileError, ["'name'", "H, f, A_ineq, b_ineq, A_eq, b_eq, lb, ub"]),
     ('{"H": [[1]], "c0": 1}', ProblemFileError, ["'c0'", "allowed keys"]),
@@ -183,12 +193,7 @@ def _write(tmp_path, text, name="bad.json"):
 ])
 def test_json_bad_input(tmp_path, text, exc, words):
     p = _write(tmp_path, text)
-    with pytest.raises(exc) as ei:
-        load_problem(p)
-    msg = str(ei.value)
-    assert str(p) in msg
-    for w in words:
-        assert w in msg, (w, msg)
+    _assert_load_fails(p, exc, words)
 
 
 def test_json_malformed_reports_line_and_column(tmp_path):
@@ -585,12 +590,7 @@ def test_mat_two_sided_row_gives_two_rows(tmp_path):
 ])
 def test_mat_bad_input(tmp_path, fields, exc, words):
     p = _savemat(tmp_path, **fields)
-    with pytest.raises(exc) as ei:
-        load_problem(p)
-    msg = str(ei.value)
-    assert str(p) in msg
-    for w in words:
-        assert w in msg, (w, msg)
+    _assert_load_fails(p, exc, words)
 
 
 def test_mat_not_a_mat_file(tmp_path):
