@@ -272,13 +272,46 @@ def certify(qp, x, y_ineq=None, y_eq=None, y_lb=None, y_ub=None, reference_x=Non
         if worst > t:
             failures.append({"condition": cond, "index": idx, "where": where, "value": worst, "tol": t,
                              "count": count})
+    meta = {}
     if reference_x is not None:
         rel = figures["rel_error"]
+        meta = _alternative_optimum(qp, x, reference_x, failures, tols)
+        if meta:
+            failures = [f for f in failures if f["condition"] != "rel_error"]
     return Certificate(ok=not failures, primal_infeasibility=figures.get("primal_infeasibility", 0.0),
                        stationarity=figures.get("stationarity", 0.0),
                        dual_infeasibility=figures.get("dual_infeasibility", 0.0),
                        complementarity=figures.get("complementarity", 0.0), rel_error=rel, failures=failures,
-                       tol=tols, duals_source=src, objective=qp.objective(x))
+                       tol=tols, duals_source=src, objective=qp.objective(x), meta=meta)
+
+
+def _alternative_optimum(qp, x, reference_x, failures, tols) -> dict:
+    """``{"alternative_optimum": {...}}`` when x passes every KKT condition, differs from the reference only along
+    a direction the objective cannot see, i.e. x is another optimum of a QP whose optimum is not unique (an LP, a
+    singular H), else ``{}``. Every optimum of a convex QP has the same gradient H x + f and the same f'x, so the
+    test is ``max_j |(H d)_j| / G_j <= tol`` and ``|f'd + d'H(x + x_ref)/2| / O <= tol`` for d = x - x_ref, with
+    G_j variable j's own gradient term scale (``max((|H||x|)_j, (|H||x_ref|)_j, |f_j|)``: a badly scaled variable
+    whose curvature is tiny only next to the others' is not waived) and O the objective's
+    (``max(|f|'|x|, |x|'|H||x|)`` at both)."""
+    if any(f["condition"] != "rel_error" for f in failures) or not any(f["condition"] == "rel_error"
+                                                                         for f in failures):
+        return {}
+    d = x - reference_x
+    absH = abs(qp.H)
+    ax, ar = np.abs(x), np.abs(reference_x)
+    G = np.maximum(np.maximum(absH @ ax, absH @ ar), np.maximum(np.abs(qp.f), TINY))
+    O = max(float(np.abs(qp.f) @ ax), float(np.abs(qp.f) @ ar), float(ax @ (absH @ ax)), float(ar @ (absH @ ar)),
+            TINY)
+    hres = float(np.max(np.abs(qp.H @ d) / G, initial=0.0))
+    gap = abs(float(qp.f @ d) + 0.5 * float(d @ (qp.H @ (x + reference_x)))) / O
+    t = min(tols["stationarity"], tols["rel_error"])
+    if hres <= t and gap <= t:
+        return {"alternative_optimum": {
+            "hessian_residual": hres, "objective_gap": gap,
+            "note": "x differs from the reference along a direction of zero curvature and zero objective change "
+                    "(the optimum is not unique); x passes every KKT condition, so rel_error is reported, not "
+                    "failed"}}
+    return {}
 
 
 def duals_from_readout(qp, readout, voltages, x, tol=None, exact: bool = True, why_not: str = ""):

@@ -1,6 +1,7 @@
 """``circuitqp demo``: the main job. Synthesizes the MAV CLF-CBF-QP and the Section V saturation QP circuits,
 verifies them (exact piecewise-linear DC and stock ngspice in the killable worker) against the casadi reference,
-writes the netlists, flies the closed-loop MAV scenario, runs the accuracy report and reproduces Fig. 6 — all
+simulates the MAV array's op-amp circuit from rest natively and checks the waveforms against ngspice (every net,
+1 mV + 0.1 % of its swing) and the settled answer against its KKT certificate, writes the netlists, flies the closed-loop MAV scenario, runs the accuracy report and reproduces Fig. 6 — all
 through library calls (no subcommand strings, no subprocess besides the ngspice worker).
 
     from circuitqp.demo import run_demo
@@ -50,7 +51,7 @@ def _verify(out_dir: str, report: dict, files: dict) -> None:
             if method == "exact":
                 path = os.path.join(out_dir, f"{name}.cir")
                 files[path] = write_spice(design.netlist)
-                files[readout_path(path)] = json.dumps(design.netlist.readout.to_json(), indent=1) + "\n"
+                files[readout_path(path)] = design.netlist.readout_json()
             print(f"  {design.summary_line()}")
             print(f"    synth {t_syn * 1e3:.1f} ms | ideal-circuit rel. error {e_i:.2e} | ngspice .op rel. error "
                   f"{e_n:.2e} | x_ref = {np.array2string(ref.x, precision=4)}")
@@ -64,6 +65,40 @@ def _verify(out_dir: str, report: dict, files: dict) -> None:
     if bad:
         from circuitqp.errors import CertificateError
         raise CertificateError("answers failed their KKT certificate: " + "; ".join(bad))
+
+
+def _transient(report: dict) -> None:
+    from circuitqp.control.qp_builder import mav_qp_example
+    from circuitqp.errors import CertificateError
+    from circuitqp.reference import solve_reference
+    from circuitqp.simulate import cross_check, simulate, step_circuit
+    from circuitqp.synth import synthesize
+    design = synthesize(mav_qp_example())
+    nl, step, stop = step_circuit(design, realization="opamp")
+    t0 = time.process_time()
+    res = simulate(nl, step, stop, "native")
+    cpu = time.process_time() - t0
+    ts = f"{res.settling_time * 1e6:.3g} us" if res.settling_time is not None else "not settled"
+    verdict = "stable" if res.stable else ("UNSTABLE" if res.stable is False else "stability unknown")
+    print(f"  transient: MAV array, op-amp NIC realization, row inputs switched on at t = 0 (from rest), "
+          f"{stop * 1e3:.3g} ms on a {step * 1e6:.3g} us grid")
+    print(f"    native ({res.engine}): {verdict}, settling {ts}, {res.counters.get('events', 0)} switching events, "
+          f"{cpu * 1e3:.0f} ms CPU")
+    cc = cross_check(nl, res, step, stop, timeout=300)
+    print(f"    checked with {cc['checked_with']} (killable worker): {cc['reason']}")
+    x_final = res.readout(nl.readout)[:, -1] if (res.stable and nl.readout is not None) else None
+    entry = {"engine": res.engine, "stable": res.stable, "settling_time_s": res.settling_time,
+             "events": res.counters.get("events"), "native_cpu_s": cpu, "cross_check": cc}
+    if x_final is not None:
+        from circuitqp.certificate import certify_transient
+        cert = certify_transient(design, res, reference_x=solve_reference(design.qp).x, netlist=nl).certificate
+        entry["certificate"] = "ok" if cert.ok else "FAILED"
+        print(f"    final answer's KKT certificate: {entry['certificate']}")
+    report["transient/mav_opamp"] = entry
+    if cc["ok"] is False:
+        raise CertificateError(f"transient: the native waveform disagrees with ngspice ({cc['reason']})")
+    if x_final is not None and entry["certificate"] != "ok":
+        raise CertificateError("transient: the settled answer failed its KKT certificate", cert)
 
 
 def _refine(quick: bool, report: dict) -> None:
@@ -273,6 +308,7 @@ def run_demo(out_dir: str = "out/demo", quick: bool = False) -> int:
     report, files, failed = {}, {}, {}
     print("circuitqp demo — QP -> analog resistor array -> SPICE, verified against casadi (daqp)")
     for stage, fn in (("verify", lambda: _verify(out_dir, report, files)),
+                      ("transient", lambda: _transient(report)),
                       ("refine", lambda: _refine(quick, report)),
                       ("mav", lambda: _mav(out_dir, quick, report)),
                       ("report", lambda: _report(out_dir, quick, report)),

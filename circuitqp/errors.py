@@ -42,6 +42,10 @@ class InfeasibleError(InputError):
     """The constraints admit no point."""
 
 
+class UnboundedError(InfeasibleError):
+    """The objective is unbounded below on the feasible set (the dual is infeasible)."""
+
+
 class ProblemFileError(InputError):
     """A problem file cannot be read (unknown keys, bad syntax, unsupported format)."""
 

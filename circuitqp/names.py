@@ -58,3 +58,14 @@ def safe_name(s, limit: int = 64, fallback: str = NAME_FALLBACK) -> str:
     def clean(v):
         return _NAME_BAD.sub("_", _ascii(v)).strip("_")[:limit]
     return clean(s) or clean(fallback) or NAME_FALLBACK
+
+
+_PATH_BAD = re.compile(r"[^A-Za-z0-9_./+\-]")
+
+
+def safe_path(s, limit: int = 200, fallback: str = "file") -> str:
+    """A file path as it may be quoted in a report: ``[A-Za-z0-9_./+-]`` only (every other character, spaces,
+    quotes, backticks, ``<``/``>`` and line breaks included, becomes ``_``), at most ``limit`` characters, never
+    empty (``fallback``). For display only: it is not the path that was opened."""
+    t = _PATH_BAD.sub("_", _ascii(s))[:max(int(limit), 1)]
+    return t or _PATH_BAD.sub("_", str(fallback)) or "file"

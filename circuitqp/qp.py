@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from circuitqp.names import safe_text
-from circuitqp.errors import (BoundsError, InfeasibleError, NonFiniteError, NotPositiveDefiniteError,
+from circuitqp.errors import (BoundsError, InfeasibleError, NonFiniteError, NotPositiveDefiniteError, UnboundedError,
                               NotSymmetricError, ShapeError)
 
 SYM_TOL = 1e-10
@@ -212,6 +212,11 @@ class QP:
                 if (eq and b[i] != 0.0) or (not eq and b[i] < 0.0):
                     rel = "=" if eq else "<="
                     raise BoundsError(f"{nm} row {i} is all zero but requires 0 {rel} {b[i]:.6g}")
+            if not eq and empty.size:
+                # 0 <= b (b >= 0) always holds: stored as the vacuous row 0 <= +inf, the same problem (a zero row
+                # with a finite side would be a star without conductances in the array)
+                self.b_ineq = b = b.copy()     # never write into the caller's array
+                b[empty] = np.inf
 
     def min_eigenvalue(self) -> float:
         """Smallest eigenvalue of H (dense for n <= 2000, Lanczos otherwise)."""
@@ -234,10 +239,46 @@ class QP:
         if lam is None:
             lam = qp.min_eigenvalue()
         if lam <= tol * scale:
-            hint = "" if regularize else " (pass --regularize EPS to add EPS*I explicitly)"
+            hint = "" if regularize else (" (pass --regularize EPS to add EPS*I explicitly)" if lam >= -_psd_floor(qp.H)
+                                          else " (H has a negative eigenvalue: the QP is not convex)")
             raise NotPositiveDefiniteError(
                 f"H is not positive definite: smallest eigenvalue {lam:.6g}{hint}", min_eigenvalue=lam)
         return qp
+
+    def check_semidefinite(self, tol: float = 1e-9) -> None:
+        """Raise NotPositiveDefiniteError when H is not positive semidefinite, i.e. the QP is not convex (smallest
+        eigenvalue below ``-tol * |H|_inf``, the rounding floor of the eigenvalue; a singular PSD H passes)."""
+        try:
+            self.check_convex()
+            return
+        except NotPositiveDefiniteError as exc:
+            lam = exc.min_eigenvalue
+        if lam is not None and lam < -_psd_floor(self.H, tol):
+            raise NotPositiveDefiniteError(
+                f"H is not convex: smallest eigenvalue {lam:.6g} < 0 (H must be positive semidefinite; circuitqp "
+                f"solves convex QPs only)", min_eigenvalue=lam)
+
+    def check_bounded(self, tol: float = 1e-7) -> None:
+        """Raise UnboundedError (an InfeasibleError: dual infeasible) when the objective of this convex QP is unbounded below on a
+        feasible set: a recession direction d (A_ineq d <= 0 on finite rows, A_eq d = 0, d >= 0 / <= 0 at finite
+        lb / ub) with H d = 0 and f'd < 0 (LP with HiGHS, |d|_inf <= 1; the constraints are assumed feasible)."""
+        from scipy.optimize import linprog
+        fscale = float(np.max(np.abs(self.f), initial=0.0))
+        if fscale == 0.0:
+            return
+        rows = np.isfinite(self.b_ineq)
+        A_ub = self.A_ineq[rows] if self.p and rows.any() else None
+        A_eq = sp.vstack([self.H, self.A_eq]).tocsr()
+        bounds = [(0.0 if np.isfinite(lo) else -1.0, 0.0 if np.isfinite(hi) else 1.0)
+                  for lo, hi in zip(self.lb, self.ub)]
+        res = linprog(self.f, A_ub=A_ub, b_ub=None if A_ub is None else np.zeros(A_ub.shape[0]), A_eq=A_eq,
+                      b_eq=np.zeros(A_eq.shape[0]), bounds=bounds, method="highs")
+        if res.status == 0 and res.fun < -tol * fscale:
+            d = res.x
+            j = int(np.argmax(np.abs(d)))
+            raise UnboundedError(f"{self.name}: the QP is unbounded below (dual infeasible): along d with H d = 0 "
+                                  f"and f'd = {res.fun:.3g} < 0 every feasible point can be improved without end "
+                                  f"(largest entry d[{j}] = {d[j]:.3g})")
 
     def check_feasible(self, tol: float = 1e-9) -> None:
         """Raise InfeasibleError when no x satisfies the constraints (LP phase-1 with HiGHS' simplex)."""
@@ -280,6 +321,12 @@ class QP:
         if np.isfinite(self.ub).any():
             d["ub"] = vec(self.ub)
         return d
+
+
+def _psd_floor(H: sp.csr_matrix, tol: float = 1e-9) -> float:
+    """``tol * |H|_inf`` (largest absolute row sum, a bound on the spectral radius): a smallest eigenvalue above
+    minus this is a positive semidefinite H's rounding, below it H is not convex."""
+    return tol * float(np.max(np.asarray(abs(H).sum(axis=1)).reshape(-1), initial=0.0))
 
 
 def _sparse_pd_certificate(H: sp.csr_matrix, thresh: float):

@@ -53,11 +53,14 @@ def _quiet():
         yield
         return
     devnull = os.open(os.devnull, os.O_WRONLY)
+    import io
     import sys
     sys.stdout.flush()
     os.dup2(devnull, 1)
     try:
-        yield
+        # casadi can print through Python's sys.stdout (e.g. when the caller captured it): silence that too
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
     finally:
         sys.stdout.flush()
         os.dup2(fd, 1)
@@ -124,9 +127,13 @@ class ReferenceSolver:
         status = str(st.get("return_status", ""))
         ok = bool(st.get("success", False))
         if not ok:
-            text = (status + " " + str(st.get("unified_return_status", ""))).lower()
-            if "infeas" in text or qp.max_violation(x) > 1e-6 * max(1.0, np.abs(x).max(initial=0)):
-                qp.check_feasible()   # raises InfeasibleError when the constraints admit no point
+            qp.check_feasible()       # raises InfeasibleError when the constraints admit no point
+            qp.check_bounded()        # an unbounded (dual infeasible) QP is bad input, not a solver failure
+            if qp.H.nnz == 0:
+                # an LP (H = 0; also a pure feasibility problem, f = 0) that daqp and qpoases cannot start on:
+                # HiGHS' simplex through scipy, then the same KKT polish
+                sol = _lp_reference(qp, f"highs-lp (after {self.solver} failed: {status})")
+                return _polish(qp, sol, A) if polish else sol
             raise SimulationError(f"reference solver {self.solver} failed on {qp.name}: {status}")
         if qp.max_violation(x) > 1e-6 * max(1.0, float(np.abs(x).max(initial=0.0))):
             # daqp has been seen to report success at a point violating a constraint by 6e-6 (QPCBLEND)
@@ -137,6 +144,30 @@ class ReferenceSolver:
         if polish:
             sol = _polish(qp, sol, A)
         return sol
+
+
+def _lp_reference(qp: QP, label: str) -> "ReferenceSolution":
+    """The LP ``min f'x + c0`` over the constraints of ``qp`` (H = 0) by scipy's HiGHS simplex; multipliers in
+    casadi's convention (lam_a >= 0 on active upper rows, lam_x > 0 at ub, < 0 at lb). SimulationError when
+    HiGHS does not report an optimum."""
+    from scipy.optimize import linprog
+    fin = np.isfinite(qp.b_ineq)
+    A_ub = qp.A_ineq[fin] if qp.p and fin.any() else None
+    res = linprog(qp.f, A_ub=A_ub, b_ub=None if A_ub is None else qp.b_ineq[fin],
+                  A_eq=qp.A_eq if qp.q else None, b_eq=qp.b_eq if qp.q else None,
+                  bounds=list(zip(np.where(np.isfinite(qp.lb), qp.lb, None), np.where(np.isfinite(qp.ub), qp.ub,
+                                                                                      None))), method="highs")
+    if res.status != 0 or res.x is None:
+        raise SimulationError(f"reference LP solve failed on {qp.name}: {str(res.message).strip()}")
+    lam_in = np.zeros(qp.p)
+    if A_ub is not None:
+        lam_in[fin] = -np.asarray(res.ineqlin.marginals)
+    lam_eq = -np.asarray(res.eqlin.marginals) if qp.q else np.zeros(0)
+    lam_x = -(np.asarray(res.lower.marginals) + np.asarray(res.upper.marginals))
+    x = np.asarray(res.x, float)
+    return ReferenceSolution(x=x, objective=qp.objective(x), solver=label, success=True, status=str(res.message),
+                             lam_a=np.concatenate([lam_in, lam_eq]), lam_x=lam_x)
+
 
 def _project(M, spars: ca.Sparsity) -> list:
     """Values of sparse matrix M on casadi sparsity ``spars`` (column-major nonzeros)."""

@@ -64,6 +64,9 @@ from circuitqp.netlist.ir import GROUND, Component, Netlist
 from circuitqp.qp import QP
 
 ENGINES = ("ideal", "native", "ngspice")
+# round 0 on a board without an operating point for the design's inputs: the inequality rows are relaxed by these
+# fractions of max(1, |b|_inf), smallest first (docs/refinement.md, "Round 0 without an operating point")
+ROUND0_RELAX = (1e-3, 1e-2, 3e-2, 1e-1)
 
 
 class RefineError(InputError):
@@ -326,33 +329,61 @@ class FixedCircuit:
                 return None
             if len(lus) > 16:
                 lus.pop(next(iter(lus)))
-        lu, k_on = lus[key]
         u = m.u.copy()                  # assembled with every row source at 0 V
         u[cols] += np.asarray(v, float)
-        rhs = np.concatenate([u, np.zeros(k_on.size)])
-        x = lu.solve(rhs)
-        cur = np.zeros(len(m.diodes))
-        cur[k_on] = x[m.N:m.N + k_on.size]
-        xv = x[:m.N]
-        vd = -(m.B.T @ xv)
         nn = len(m.nodes)
-        vscale = max(1.0, float(np.abs(xv[:nn]).max(initial=0.0)))
-        iscale = max(1e-12, float(np.abs(cur).max(initial=0.0)))
-        if np.any(vd[~on] > 1e-7 * vscale) or np.any(cur[on] < -1e-7 * iscale):
+
+        def with_state(key_s):
+            """(consistent, x, currents, on) of a cached state: one triangular solve with its LU."""
+            lu_s, k_s = lus[key_s]
+            on_s = np.zeros(len(m.diodes), bool)
+            on_s[k_s] = True
+            xs = lu_s.solve(np.concatenate([u, np.zeros(k_s.size)]))
+            cur_s = np.zeros(len(m.diodes))
+            cur_s[k_s] = xs[m.N:m.N + k_s.size]
+            xv_s = xs[:m.N]
+            vd = -(m.B.T @ xv_s)
+            vscale = max(1.0, float(np.abs(xv_s[:nn]).max(initial=0.0)))
+            iscale = max(1e-12, float(np.abs(cur_s).max(initial=0.0)))
+            ok = not (np.any(vd[~on_s] > 1e-7 * vscale) or np.any(cur_s[on_s] < -1e-7 * iscale))
+            return ok, xv_s, cur_s, on_s
+
+        ok, xv, cur, _ = with_state(key)
+        lu, k_on = lus[key]
+        if not ok:
+            # a state met before (rounds that alternate between active sets, e.g. a row leaving and coming back):
+            # its cached LU, one triangular solve each, before any pivoting or factorization
+            for key_s in reversed(list(lus)):
+                if key_s != key:
+                    ok_s, xv_s, cur_s, on_s = with_state(key_s)
+                    if ok_s:
+                        ok, xv, cur, on = True, xv_s, cur_s, on_s
+                        break
+        if not ok:
             # another state: circuitqp.sim.dc's block principal pivoting from these states on the SAME assembled
             # system (no re-assembly, no dense Lemke); None -> the caller's full solve
+            # The pivoting starts from the cached LU of the last state (bordered solves of it: no factorization for
+            # the trial states) and the final state's own LU (its exact confirmation) is cached for the next rounds:
+            # one factorization per diode-state change instead of three (start, confirmation, next round)
             import copy
-            from circuitqp.sim.dc import _active_set
+            from circuitqp.sim.dc import _active_set, _StateSolver
             m2 = copy.copy(m)
             m2.u = u
+            ss = _StateSolver(m2).adopt(on, lu)
             try:
-                res = _active_set(m2, None, on, 60)
+                res = _active_set(m2, None, on, 60, solver=ss)
             except Exception:   # noqa: BLE001 - e.g. a singular start state: the full solve decides
                 res = None
             if res is None:
                 return None
             xv, cur, on, _ = res
             xv = xv[:m.N]
+            if ss.base is not None and np.array_equal(ss.base, on):
+                key2 = np.packbits(on).tobytes()
+                if key2 not in lus:
+                    lus[key2] = (ss.lu, np.flatnonzero(on))
+                    if len(lus) > 16:
+                        lus.pop(next(iter(lus)))
         volts = {GROUND: 0.0, **{nm: float(xv[i]) for nm, i in m.idx.items()}}
         return volts, {d.name: bool(on[k]) for k, d in enumerate(m.diodes)}
 
@@ -439,7 +470,8 @@ class RefineRound:
     max(1, |x_ref|_inf), ``obj_error`` |f(x) - f_ref| / max(1, |f_ref|), the KKT ``certificate``
     (circuitqp.certificate), ``kkt`` = max of its four KKT figures, ``scale`` sigma (1 in round 0), ``retries``
     (re-solves after an over-range / clamped-row check), ``time`` {dac, dac_settle, settle, adc, total} (s, all
-    solves of the round), ``conductances_fixed`` (the board's R/G values equal round 0's)."""
+    solves of the round), ``conductances_fixed`` (the board's R/G values equal round 0's), ``mode``: "one-shot" /
+    "relaxed" (round 0; see RefineResult.round0_relaxation), "superposition", "plain", "fallback", "rejected"."""
 
     k: int
     x: np.ndarray
@@ -472,7 +504,9 @@ class RefineResult:
     proximal weight realized, 0 for positive definite H), ``rho_rule`` (how it was chosen), ``analog_time_s``
     (sum of the modelled round times, s), ``engine``, ``board`` (variation specs), ``reference`` info,
     ``stopped``: why the rounds ended early ("" when all ran; e.g. a round found no operating point),
-    ``accelerate``: the combiner the rounds used ("krylov", "anderson" or "none"; "auto" resolved)."""
+    ``accelerate``: the combiner the rounds used ("krylov", "anderson" or "none"; "auto" resolved);
+    ``round0_relaxation``: how far (QP units) round 0 raised every inequality row's right-hand side because the
+    board had no operating point for the design's own inputs (0: not needed; round 0's mode is then "relaxed")."""
 
     x: np.ndarray
     rounds: list
@@ -485,6 +519,7 @@ class RefineResult:
     design_summary: dict = field(default_factory=dict)
     stopped: str = ""
     accelerate: str = ""
+    round0_relaxation: float = 0.0
 
     @property
     def multipliers(self) -> dict:
@@ -494,7 +529,7 @@ class RefineResult:
         return {"x": [float(v) for v in self.x], "rho": self.rho, "rho_rule": self.rho_rule,
                 "analog_time_s": self.analog_time_s, "engine": self.engine, "board": self.board,
                 "reference": self.reference, "design": self.design_summary, "stopped": self.stopped,
-                "accelerate": self.accelerate,
+                "accelerate": self.accelerate, "round0_relaxation": self.round0_relaxation,
                 "rounds": [r.as_dict() for r in self.rounds]}
 
 
@@ -680,6 +715,55 @@ def span_scaling(qp: QP, weight_h: float = 0.1, weight_d: float = 1e-3, max_log:
     return np.exp(y)
 
 
+def _lambda_min_estimate(H, iters: int = 50) -> float:
+    """Estimate of the smallest eigenvalue of the symmetric positive (semi)definite H (n, n) (QP units): inverse
+    iteration with one sparse LU of H itself (rate lambda_1 / lambda_2 per step), the Rayleigh quotient of the last
+    iterate (never below lambda_min). 0 when H is singular (the LU fails) or empty."""
+    import warnings
+    n = H.shape[0]
+    if n == 0:
+        return 0.0
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lu = spla.splu(sp.csc_matrix(H))
+    except RuntimeError:
+        return 0.0
+    x = np.random.default_rng(0).standard_normal(n)
+    x /= np.linalg.norm(x)
+    lam = float(x @ (H @ x))
+    for _ in range(iters):
+        y = lu.solve(x)
+        ny = float(np.linalg.norm(y))
+        if not np.isfinite(ny) or ny == 0:
+            return 0.0
+        x = y / ny
+        lam_new = float(x @ (H @ x))
+        if abs(lam_new - lam) <= 1e-4 * abs(lam_new):
+            return max(lam_new, 0.0)
+        lam = lam_new
+    return max(lam, 0.0)
+
+
+def _synthesize_waiving_signal(qp: QP, hessian: str, config, regularize: float = 0.0) -> tuple:
+    """synthesize(qp, regularize) -> (design, note): when the only refusal is round 0's minimum signal ("the
+    solution spans only ..."), the design is made with that check waived (the rounds carry the multipliers
+    digitally and rescale every correction to the full range, so only the one-shot answer is below the signal
+    floor) and the note says so for the rule text; every other RangeError is raised."""
+    import dataclasses
+
+    from circuitqp.synth import synthesize
+    try:
+        return synthesize(qp, hessian=hessian, config=config, regularize=regularize), ""
+    except RangeError as exc:
+        if "the solution spans only" not in str(exc) or not config.min_signal:
+            raise
+        design = synthesize(qp, hessian=hessian, config=dataclasses.replace(config, min_signal=0.0),
+                            regularize=regularize)
+        return design, (f"; round 0 below the {config.min_signal:g} V minimum signal ({str(exc)[:90]}...), "
+                        f"waived: the rounds are rescaled to the full range")
+
+
 def _synthesize_proximal(qp: QP, rho0: float, hessian: str, config) -> tuple:
     """Synthesize H + rho I for the smallest rho = rho0 * 10^(j/2), j = 0..12, that the array realizes:
     (design, rho, note for the rule text). The proximal rate on a direction of curvature h is rho / (h + rho), so
@@ -731,7 +815,7 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
            max_retries: int = 4, design=None, dual_step: bool = True, guard: float | None = None,
            stop_when=None, accelerate: str = "auto", window: int = 50, drop_negative: bool = True,
            lam_weight: float | None = None, scale_variables: str = "auto",
-           reject_growth: float = 10.0) -> RefineResult:
+           reject_growth: float = 10.0, krylov_norm: str = "error") -> RefineResult:
     """Solve ``qp`` on a fixed analog array with ``rounds`` refinement rounds after the one-shot round 0.
 
     engine: "ideal" (exact piecewise-linear DC of the board: circuitqp.sim.dc, with the board's fixed matrix
@@ -757,18 +841,26 @@ def refine(qp: QP, engine: str = "ideal", rounds: int = 3, rho: float | None = N
     (x = d * y; the QP's objective and rows are unchanged, bounds scaled) when the unscaled array is out of the
     resistor range, "always", or "none"; the rounds are reported for the original x. ``reject_growth``: a round
     whose KKT figure exceeds max(reject_growth x the previous one, 1e-9) is not taken (mode "rejected", iterate
-    unchanged, time charged; 0 disables). stop_kkt: stop once the
+    unchanged, time charged; 0 disables). ``krylov_norm`` (accelerate "krylov"): what the combination minimizes,
+    "error" (default: the error estimated through the board's measured map) or "residual" (the exact residual,
+    stationarity as its displacement -H_c^-1 g and the working-set rows scaled by 1/sqrt(A_i H_c^-1 A_i'), once
+    the diode state's history holds two board answers; measured in docs/refinement.md "Measured / Session 6").
+    stop_kkt: stop once the
     KKT figure is below it; ``stop_when(round) -> bool``: another stop test. ``design``: reuse a synthesized
-    design of H + rho I. Raises RefineError / the InputError family for bad input, SimulationError when the
-    board has no operating point for the design's own inputs."""
+    design of H + rho I. A board without an operating point for the design's own inputs gets a relaxed round 0
+    (inequality rows raised by ``ROUND0_RELAX`` x max(1, |b|_inf), smallest first, every try charged; round 0's
+    mode "relaxed", ``RefineResult.round0_relaxation``); the rounds use the exact rows. Raises RefineError / the
+    InputError family for bad input, SimulationError when the board has no operating point even relaxed."""
     kw = dict(engine=engine, rounds=rounds, rho=rho, board_seed=board_seed, tolerance=tolerance, board=board,
               reference=reference, timings=timings, config=config, hessian=hessian, timeout=timeout,
               dac_bits=dac_bits, adc_bits=adc_bits, eps_prior=eps_prior, margin=margin, stop_kkt=stop_kkt,
               max_retries=max_retries, design=design, dual_step=dual_step, guard=guard, stop_when=stop_when,
               accelerate=accelerate, window=window, drop_negative=drop_negative, lam_weight=lam_weight,
-              reject_growth=reject_growth)
+              reject_growth=reject_growth, krylov_norm=krylov_norm)
     if scale_variables not in ("auto", "always", "none"):
         raise RefineError(f"scale_variables {scale_variables!r}: use 'auto', 'always' or 'none'")
+    if krylov_norm not in ("residual", "error"):
+        raise RefineError(f"krylov_norm {krylov_norm!r}: use 'residual' or 'error'")
     if accelerate not in ("auto", "anderson", "krylov", "none"):
         raise RefineError(f"accelerate {accelerate!r}: use 'auto', 'krylov', 'anderson' or 'none'")
     if not (isinstance(reject_growth, (int, float)) and (reject_growth == 0 or reject_growth >= 1)):
@@ -833,7 +925,8 @@ def _unscale(qp: QP, res: RefineResult, d: np.ndarray, reference, why: str,
 
 def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, reference, timings, config, hessian,
             timeout, dac_bits, adc_bits, eps_prior, margin, stop_kkt, max_retries, design, dual_step, guard,
-            stop_when, accelerate, window, drop_negative, lam_weight, reject_growth) -> RefineResult:
+            stop_when, accelerate, window, drop_negative, lam_weight, reject_growth,
+            krylov_norm="error") -> RefineResult:
     """The run of :func:`refine` on ``qp`` as given (no variable scaling); every argument as there (no defaults
     here: :func:`refine` is the one place that states them)."""
     from circuitqp.certificate import certify
@@ -871,7 +964,8 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
                 rho_v = 0.0
                 h_pd = True
                 try:
-                    design = synthesize(qp, hessian=hessian, config=config)
+                    design, note = _synthesize_waiving_signal(qp, hessian, config)     # H-refine-mm
+                    rule += note
                 except RangeError as exc:
                     # positive definite but not realizable (e.g. the dense change of variables of a non-dominant
                     # H): first the smallest proximal weight of the ladder rho_r * 10^(j/2) below the dominance
@@ -919,7 +1013,12 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
         # linear (exact for the piecewise-linear ideal and native engines); for a singular H (the proximal error
         # is in every direction) or ngspice's Shockley diodes and tolerances the Anderson step is kept (measured:
         # docs/refinement.md)
-        accelerate = "krylov" if (h_pd or rho_v == 0) and engine != "ngspice" else "anderson"
+        # "rho not above its eigenvalues" is checked (H-refine-mm): a positive definite H whose ladder/dominance rho
+        # exceeds 2 lambda_min(H) (estimate; DUAL1: rho 8 vs 0.35, DUALC5: 3.6e4 vs 505) is a proximal run in
+        # effect; the Krylov step stalled there (DUAL1 stopped in round 4, DUALC5 x0.995 per round) and Anderson
+        # solves them (rounds 30, 27); random seed 150 (rho 0.70 vs 0.53) keeps Krylov (6.3e-4 vs Anderson 8.2e-3)
+        pd_small_rho = rho_v == 0 or (h_pd and rho_v <= 2.0 * _lambda_min_estimate(qp.H))
+        accelerate = "krylov" if pd_small_rho and engine != "ngspice" else "anderson"
     fc = FixedCircuit(design, board=board, board_seed=seed, engine=engine, timeout=timeout, dac_bits=dac_bits,
                       adc_bits=adc_bits)
     ref = None
@@ -955,11 +1054,34 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
             tsum[key] = tsum.get(key, 0.0) + val
 
     # ---- round 0: the design's own inputs ------------------------------------------------------------------------
+    t0 = {}
+    add_time(t0, timings.round_time(fc.m, n_adc))
+    relax0, tries0 = 0.0, 0
     try:
         res = fc.solve(fc.v_design)
     except InfeasibleError as exc:
-        raise SimulationError(f"refine: the board (variations {fc.board_specs}, seed {seed}) has no consistent "
-                              f"operating point for the design's inputs ({exc})") from None
+        # the board's perturbed rows are inconsistent for the design's inputs (equality rows leave a face on which
+        # the 1 %-off inequality rows exclude each other: Lemke ray). Round 0 relaxes every inequality row by
+        # t = ROUND0_RELAX[j] * max(1, |b|_inf) (QP units; the DAC raises its source by s alpha_i t / S_i) until
+        # the board has an operating point; every try is charged. The rounds form their residuals from the
+        # EXACT rows, so they converge to the QP itself, not to the relaxed one (the certificates check it).
+        res = None
+        bscale = max(1.0, float(np.abs(b_row).max(initial=0.0)))
+        dv = fc.s * fc.alpha[fc.rows] / fc.S[fc.rows]
+        for t in ROUND0_RELAX:
+            tries0 += 1
+            add_time(t0, timings.round_time(fc.m, n_adc))
+            v_try = np.where(fc.row_ineq, np.minimum(fc.v_design + dv * t * bscale, rail), fc.v_design)
+            try:
+                res = fc.solve(v_try)
+            except InfeasibleError:
+                continue
+            relax0 = t * bscale
+            break
+        if res is None:
+            raise SimulationError(f"refine: the board (variations {fc.board_specs}, seed {seed}) has no consistent "
+                                  f"operating point for the design's inputs, nor with its inequality rows relaxed "
+                                  f"by up to {ROUND0_RELAX[-1]:g} x max(1, |b|) ({exc})") from None
     x0_design = np.asarray(design.netlist.readout.offset, float)
     x, lam, vmax = fc.read(res, x0_design)
     clamped0 = set(int(i) for i in design.clamped_rows)
@@ -971,19 +1093,18 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
         if int(i) in clamped0:
             on[k] = False
     lam = np.where(fc.row_ineq & ~on, 0.0, lam)     # a row that does not conduct has no multiplier
-    t0 = {}
-    add_time(t0, timings.round_time(fc.m, n_adc))
     active = int(np.sum(fc.row_ineq & (lam > 0)))
-    vin_nc = np.abs(fc.v_design)
+    vin_nc = np.abs(res["v"])
     ratio = vmax / max(float(vin_nc.max(initial=0.0)), 1e-300)
-    record(0, x, lam, 1.0, 0, t0, active)
+    record(0, x, lam, 1.0, tries0, t0, active, "relaxed" if relax0 else "one-shot")
     eps = float(eps_prior)
     ineq = fc.row_ineq
     # Krylov (Anderson) history on one diode state: pairs (u_j, z_j) with u = (x, lam) the iterate a round started
     # from and z = the board's correction; round 0 is the pair (0, u_0) (the one-shot answer is the board's map
     # applied to the residual of u = 0)
     hist_key = np.packbits(ineq & on & (lam > 0)).tobytes()
-    hist = [(np.zeros(fc.n + fc.m), np.concatenate([x, lam]))] if accelerate != "none" else []
+    # (a relaxed round 0 answered another right-hand side: it is no pair of the exact residual map)
+    hist = [(np.zeros(fc.n + fc.m), np.concatenate([x, lam]))] if accelerate != "none" and not relax0 else []
     lam_w = lam_weight
     if accelerate != "none" and lam_weight is None:
         lam_w = fc.lam_weights()
@@ -1215,7 +1336,20 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
                     zs_ = [q[6][1] for q in rec_]
                     # the combination minimizing the estimated error, plus that estimated error itself (one
                     # digital step with the board's measured map: p(alpha) + e_hat(alpha))
-                    unew, zpred = _krylov([pp + e for pp, e in zip(pts, ehat)], [w_e * e for e in ehat], zs_)
+                    if krylov_norm == "residual" and len(hist) >= 2:
+                        # FGMRES proper: minimize the EXACT residual of the combination (digital, affine in the
+                        # point), its stationarity part as the displacement x0 = -H_c^-1 g that fixes it and its
+                        # working-set rows b'_S scaled by 1/sqrt(A_i H_c^-1 A_i') (Jacobi); only the final step
+                        # uses the board's measured map (docs/refinement.md, "Measured / Session 6"). Right after
+                        # a diode-state change (one answer of the new state) the estimated error is minimized
+                        # instead (measured: seed 1 of the benchmark, whose state changes every round, 4.0e-6
+                        # with the residual there, 1.2e-7 without). Digital cost: |S| cached Schur diagonals, no
+                        # extra back-solve (x0 and b'_S are the pieces above)
+                        sq = np.sqrt(fc.schur_diag(np.flatnonzero(S)))
+                        rs_ = [np.concatenate([q[3][:fc.n], q[4] / sq]) for q in rec_]
+                    else:   # "error": the estimated error e_hat (session 5)
+                        rs_ = [w_e * e for e in ehat]
+                    unew, zpred = _krylov([pp + e for pp, e in zip(pts, ehat)], rs_, zs_)
             else:
                 unew, zpred = u_in + z, z
             x = unew[:fc.n].copy()
@@ -1248,7 +1382,12 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
             eps = float(np.clip(dl / dl_prev, 1e-9, 0.5))     # the board's measured contraction
         dl_prev = max(dl, 1e-300)
         record(k, x, lam, sigma, retries, tsum, int(np.sum(ineq & (lam > 0))), mode)
-        if reject_growth and out[-1].kkt > max(reject_growth * out[-2].kkt, 1e-9):
+        # a proximal run's (singular H, rho > 0) plain step right after a rejection (history cleared, margin
+        # removed by superposition) is one proximal-point step, which never moves away from the solution set on the
+        # exact board although its KKT figure may grow by far more than 10x when the active set changes (PRIMALC2:
+        # KKT 9.2e-5 at objective error 0.75): it is taken instead of stopping (H-refine-mm, session 6)
+        prox_plain = (rho_v > 0 and not h_pd and out[-2].mode == "rejected" and mode in ("superposition", "plain"))
+        if reject_growth and out[-1].kkt > max(reject_growth * out[-2].kkt, 1e-9) and not prox_plain:
             # the MCU checks the KKT figure of every candidate (digital, exact data): a round that made it more
             # than ``reject_growth`` x worse (a near-singular operating point read at a tiny scale, an active set
             # the board could not settle) is not taken; the iterate stays, the round's time is still charged
@@ -1264,4 +1403,5 @@ def _refine(qp: QP, *, engine, rounds, rho, board_seed, tolerance, board, refere
     total = float(sum(r.time["total"] for r in out))
     return RefineResult(x=out[-1].x.copy(), rounds=out, rho=rho_v, rho_rule=rule, analog_time_s=total,
                         engine=engine, board=[v.spec() for v in fc.board_specs], reference=refinfo,
-                        design_summary=design.summary(), stopped=stopped, accelerate=accelerate)
+                        design_summary=design.summary(), stopped=stopped, accelerate=accelerate,
+                        round0_relaxation=relax0)

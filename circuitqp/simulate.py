@@ -186,6 +186,41 @@ def _simulate(nl, step, stop, engine, method, timeout):
     return ngspice_verdict(res, nl, verdict)
 
 
+def cross_check(nl, res, step: float, stop: float, timeout: float = 120.0, method: str = "auto",
+                abs_tol: float | None = None, rel_tol: float | None = None, tmax_div: float = 10.0) -> dict:
+    """The waveform's certificate: run ``nl`` on the engine ``res`` did not use (native <-> ngspice in the killable
+    worker, ``timeout`` s) over the same grid (``step``, ``stop`` s) and compare every net both hold
+    (:func:`circuitqp.sim.agreement.waveform_agreement`, default 1 mV + 0.1 % of each net's swing). Returns
+    {"checked_with", "ok" (True/False, or None when the other engine could not run), "max_diff_V", "node", "time_s",
+    "tolerance_V", "compared", "reason"}; the other engine's failure is reported, never raised (the first result
+    stands, unchecked). ngspice caps its internal step at ``step / tmax_div`` (it interpolates between its own
+    points, so a step at the output grid's spacing is 1-10 mV off its converged waveform at a diode knee)."""
+    from circuitqp.errors import CircuitQPError
+    from circuitqp.sim.agreement import ABS_TOL_V, REL_TOL, waveform_agreement
+    other = "ngspice" if res.engine != "ngspice" else "native"
+    stop_run = float(res.time[-1]) if len(res.time) else stop
+    try:
+        if other == "ngspice":
+            from circuitqp.sim.ngspice_proc import run_transient_isolated
+            other_res = run_transient_isolated(nl, step, stop_run, tmax=step / tmax_div, timeout=timeout)
+        else:
+            from circuitqp.sim.transient import transient
+            other_res = transient(nl, step, stop_run, method=method, stability=False)
+    except (CircuitQPError, ValueError) as exc:
+        return {"checked_with": other, "ok": None, "max_diff_V": None, "node": None, "time_s": None,
+                "tolerance_V": None, "compared": 0,
+                "reason": f"unchecked: the {other} run failed ({type(exc).__name__}: {str(exc)[:200]})"}
+    keep = [k for k in res.nodes if k in set(nl.nodes())] or list(res.nodes)
+    try:
+        ag = waveform_agreement(res, other_res, ABS_TOL_V if abs_tol is None else abs_tol,
+                                REL_TOL if rel_tol is None else rel_tol, nodes=keep)
+    except ValueError as exc:
+        return {"checked_with": other, "ok": None, "max_diff_V": None, "node": None, "time_s": None,
+                "tolerance_V": None, "compared": 0, "reason": f"unchecked: {exc}"}
+    return {"checked_with": other, "ok": ag.ok, "max_diff_V": ag.max_diff_v, "node": ag.node, "time_s": ag.time_s,
+            "tolerance_V": ag.tolerance_v, "compared": ag.compared, "reason": ag.reason}
+
+
 def waveform_png(res, nl, dpi: int = 120) -> bytes:
     """PNG bytes: the readout variables (or up to 12 nets, V) of ``res`` versus time (us), with the settling
     instant marked."""

@@ -4,6 +4,7 @@
     .venv/bin/python tools/bench_refine.py random [--n 200] [--rounds 3] [--engine ideal|native|ngspice]
                                                   [--tolerance 1.0] [--seed 0] [--json OUT.json]
                                                   [--accelerate krylov|anderson|none]   # default: refine's auto
+                                                  [--krylov-norm error|residual]        # default: refine's
     .venv/bin/python tools/bench_refine.py mm [--rounds 50] [--cpu-limit 120] [--only NAME ...] [--json OUT.json]
 
 random: seeded random QPs (circuitqp.testing.random_qp, QP i from default_rng(seed + i); QPs the array cannot
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -53,7 +55,8 @@ def cmd_random(args) -> int:
             r = refine(qp, engine=args.engine, rounds=args.rounds, board=_board(args), board_seed=i - 1,
                        timeout=args.timeout, stop_kkt=0.0 if args.engine != "ngspice" else 1e-13,
                        scale_variables=args.scale_variables,
-                       **({"accelerate": args.accelerate} if args.accelerate else {}))
+                       **({"accelerate": args.accelerate} if args.accelerate else {}),
+                       **({"krylov_norm": args.krylov_norm} if args.krylov_norm else {}))
         except RangeError:
             skipped += 1
             continue
@@ -67,7 +70,9 @@ def cmd_random(args) -> int:
         final = errs[min(args.rounds, len(errs) - 1)]
         recs.append({"seed": args.seed + i - 1, "n": qp.n, "p": qp.p, "q": qp.q, "errors": errs, "final": final,
                      "modes": [rr.mode for rr in r.rounds], "solves": [rr.retries + 1 for rr in r.rounds],
-                     "analog_time_s": r.analog_time_s, "kkt": [rr.kkt for rr in r.rounds]})
+                     "analog_time_s": r.analog_time_s, "kkt": [rr.kkt for rr in r.rounds], "rho": r.rho,
+                     "stopped": r.stopped, "round0_relaxation": getattr(r, "round0_relaxation", 0.0),
+                     "working_rows": r.rounds[0].active + qp.q})
         if args.verbose:
             print(json.dumps({"record": recs[-1]}), flush=True)
     ok = [r for r in recs if "error" not in r]
@@ -77,6 +82,7 @@ def cmd_random(args) -> int:
                       if r["errors"][0] > 0 and r["final"] > 0])
     summary = {"engine": args.engine, "rounds": args.rounds, "tolerance_pct": args.tolerance,
                "accelerate": args.accelerate or "default", "scale_variables": args.scale_variables,
+               "krylov_norm": args.krylov_norm or "default",
                "load_end": os.getloadavg()[0], "cpu_s": time.process_time(),
                "nic_tol_pct": args.nic_tol, "nic_margin": args.nic_margin, "problems": len(recs),
                "skipped_unrealizable": skipped, "failed": failed,
@@ -88,12 +94,39 @@ def cmd_random(args) -> int:
                "median_rate_per_round": float(np.median(rates)) if rates.size else None,
                "median_analog_time_s": float(np.median([r["analog_time_s"] for r in ok])) if ok else None,
                "median_solves": float(np.median([sum(r["solves"]) for r in ok])) if ok else None,
-               "wall_s": time.perf_counter() - t0}
+               "wall_s": time.perf_counter() - t0,
+               "misses_by_cause": _random_misses(recs)}
     print(json.dumps(summary, indent=1))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"summary": summary, "records": recs}, fh)
     return 0
+
+
+def _random_why(r: dict, target: float = 1e-6) -> str:
+    """Why one random run missed ``target`` after its rounds, one class (docs/refinement.md "Measured"):
+    failed (no run: e.g. no board operating point even relaxed), stopped (the rounds ended early), proximal
+    (rho > 0), active set not settling (a fallback/rejected/relaxed round), near miss (identified, <= 3 x target),
+    slow (identified, one diode state, further); prefixed "round 0 relaxed, then" when round 0 was."""
+    if "error" in r:
+        return "failed: " + r["error"].split(":")[0]
+    pre = "round 0 relaxed, then " if r["modes"][0] == "relaxed" else ""
+    if r.get("stopped"):
+        return pre + "stopped"
+    if r.get("rho", 0.0) > 0:
+        return pre + "proximal (rho > 0)"
+    if any(m in ("fallback", "rejected", "relaxed") for m in r["modes"][1:]):
+        return pre + "active set not settling"
+    return pre + ("identified near miss (<= 3x)" if r["final"] <= 3 * target else "identified slow")
+
+
+def _random_misses(recs: list, target: float = 1e-6) -> dict:
+    """{class: [seeds]} of the runs that missed ``target`` (:func:`_random_why`)."""
+    out = {}
+    for r in recs:
+        if "error" in r or not r["final"] <= target:
+            out.setdefault(_random_why(r, target), []).append(r["seed"])
+    return out
 
 
 def _mm_reference(qp):
@@ -121,7 +154,7 @@ def _mm_reference(qp):
     return ok[best], info
 
 
-def _mm_child(path: str, rounds: int, cpu_limit: float) -> None:
+def _mm_child(path: str, rounds: int, cpu_limit: float, refine_kw: dict | None = None) -> None:
     """One Maros-Meszaros problem (runs in the subprocess under RLIMIT_CPU = ``cpu_limit`` s; prints one JSON
     line). Solved = on the ORIGINAL problem, a round's certificate (circuitqp.certificate) has primal infeasibility
     <= 1e-6 and |f(x) - f_ref| / max(1, |f_ref|) <= 1e-6 against the better of casadi daqp / qpoases."""
@@ -166,7 +199,7 @@ def _mm_child(path: str, rounds: int, cpu_limit: float) -> None:
         rec.update(info)
         rec["cpu_reference_s"] = cpu()
         rec["stage"] = "synthesis + round 0"
-        r = refine(qp, engine="ideal", rounds=rounds, stop_kkt=1e-12, stop_when=stop)
+        r = refine(qp, engine="ideal", rounds=rounds, stop_kkt=1e-12, stop_when=stop, **(refine_kw or {}))
     except _CPULimit:
         rec["error"] = f"CPU limit {cpu_limit:g} s reached in {rec['stage']}"
     except Exception as exc:  # noqa: BLE001 - the table records every failure
@@ -192,6 +225,16 @@ def _mm_child(path: str, rounds: int, cpu_limit: float) -> None:
                final_obj_error=objerr[-1], final_infeas=infeas[-1], stopped=r.stopped,
                modes="".join(rr.mode[0] for rr in r.rounds), scaled="variables scaled" in r.rho_rule)
     print(json.dumps(rec), flush=True)
+
+
+def _mm_refine_kw(args) -> dict:
+    """The refine() keywords the mm options set (only those given: the rest stay refine's defaults)."""
+    kw = {}
+    if getattr(args, "reject_growth", None) is not None:
+        kw["reject_growth"] = float(args.reject_growth)
+    if getattr(args, "accelerate", None) is not None:
+        kw["accelerate"] = args.accelerate
+    return kw
 
 
 def _mm_why(r: dict, rounds: int) -> str:
@@ -259,11 +302,16 @@ def cmd_mm(args) -> int:
         c0 = ru.ru_utime + ru.ru_stime
         try:
             out = subprocess.run([sys.executable, __file__, "_child", str(d / f), str(args.rounds),
-                                  str(args.cpu_limit)], capture_output=True, text=True, timeout=args.timeout)
+                                  str(args.cpu_limit), json.dumps(_mm_refine_kw(args))], capture_output=True,
+                                 text=True, timeout=args.timeout)
             lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
             rec = json.loads(lines[-1]) if lines else {"name": f[:-4], "error": "no output: " +
                                                        out.stderr.strip().splitlines()[-1][:200]
                                                        if out.stderr.strip() else "no output"}
+            if not lines and args.cpu_limit > 0 and out.returncode in (-signal.SIGKILL, -signal.SIGXCPU):
+                # SIGXCPU arrived inside native code (SuperLU): the hard limit (soft + 20 s) killed the child
+                rec["error"] = (f"CPU limit {args.cpu_limit:g} s reached (child killed at the hard limit, stage "
+                                f"not recorded)")
         except subprocess.TimeoutExpired:
             rec = {"name": f[:-4], "error": f"wall-clock safety limit {args.timeout:g} s"}
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -310,7 +358,8 @@ def _mm_table(rows: list, args, wall: float) -> None:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "_child":
-        _mm_child(argv[1], int(argv[2]), float(argv[3]) if len(argv) > 3 else 0.0)
+        _mm_child(argv[1], int(argv[2]), float(argv[3]) if len(argv) > 3 else 0.0,
+                  json.loads(argv[4]) if len(argv) > 4 else None)
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -328,6 +377,8 @@ def main(argv=None) -> int:
     p.add_argument("--accelerate", choices=["krylov", "anderson", "none"], default=None,
                    help="combination of the rounds: krylov (flexible GMRES on the exact residual), anderson "
                         "(the board's predicted correction), none (stationary); default: refine's")
+    p.add_argument("--krylov-norm", choices=["error", "residual"], default=None,
+                   help="refine's krylov_norm (what the Krylov combination minimizes); default: refine's")
     p.add_argument("--scale-variables", choices=["none", "auto", "always"], default="none",
                    help="none (default): QPs the unscaled array cannot realize are skipped and redrawn, as in the "
                         "issue's population; auto: they are solved with circuitqp.refine.column_scaling")
@@ -338,6 +389,10 @@ def main(argv=None) -> int:
                    help="CPU seconds per problem (RLIMIT_CPU in its child process; 0 = none)")
     p.add_argument("--timeout", type=float, default=7200.0, help="wall-clock safety limit per problem (s)")
     p.add_argument("--only", nargs="*", default=None)
+    p.add_argument("--reject-growth", type=float, default=None,
+                   help="refine's reject_growth (0 = off); default: refine's")
+    p.add_argument("--accelerate", choices=["auto", "krylov", "anderson", "none"], default=None,
+                   help="refine's accelerate; default: refine's")
     p.add_argument("--json", default=None)
     p.add_argument("--table-from", nargs="*", default=None, metavar="JSON",
                    help="print the table of saved --json runs instead of running (later files replace rows)")

@@ -16,8 +16,10 @@ the other (``--mc-ngspice K`` of them, or as many as fit in ``--mc-ngspice-budge
 the time for N is the median run time x N and is marked as extrapolated).
 
 ``--equal-accuracy``: both engines' error against a fine-step ngspice reference (gear, reltol 1e-6, TMAX = step/20)
-on the ``--cases``; ngspice swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-1/3e-2/1e-2/1e-3/1e-4, TMAX = step, 10
-or 100 steps or uncapped, TRTOL 7 (default)/50/1000;
+on the ``--cases`` (the native run records the readout nets, ``transient(nodes=netlist.readout.nodes)``; the
+all-nets run is timed and reported beside it, ``native_all_nets_median_cpu_s`` / ``ratio_cpu_all_nets``); ngspice
+swept over ``NG_SETTINGS`` (trap/gear, reltol 1e-1/3e-2/1e-2/1e-3/1e-4, TMAX = step, 10 or 100 steps or uncapped,
+TRTOL 7 (default)/50/1000;
 abstol 1e-12, vntol 1 uV, every diode N = 1e-4 instead of the deck's .op-accuracy options); the ratio uses the
 fastest ngspice setting at least as accurate as the native run (a lower bound of the native advantage: the
 native error includes the ideal-switch vs N = 1e-4 diode model difference).
@@ -383,8 +385,17 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
             ev = max(float(np.abs(res.nodes[n] - v_ref[n]).max()) for n in nl.nodes() if n in res.nodes and n in v_ref)
             return ey, ev
 
-        nat, tn, tn_cpu, _, _ = timed_cpu(lambda: transient(nl, step, stop), runs)
-        e_nat = errs(nat)
+        # the native run records the readout nets (what the answer is read from: transient(nodes=...)); ngspice
+        # computes every node whatever it is asked to save. The all-nets run is timed too (reported beside it) and
+        # gives the node error over every net; the readout waveforms of the two runs must agree (difference
+        # reported as native_readout_vs_all_nets_max_diff, flagged when above 1e-12).
+        ro_nodes = list(nl.readout.nodes)
+        nat, tn, tn_cpu, _, _ = timed_cpu(lambda: transient(nl, step, stop, nodes=ro_nodes), runs)
+        full, tf, tf_cpu, _, _ = timed_cpu(lambda: transient(nl, step, stop), runs)
+        ro_same = float(np.abs(nat.readout(nl.readout) - full.readout(nl.readout)).max())
+        if not ro_same <= 1e-12:
+            print(f"  WARNING {case}: native readout-nets and all-nets runs differ by {ro_same:.3g}", flush=True)
+        e_nat = (errs(nat)[0], errs(full)[1])
         rows = []
         for lab, opts, k in NG_SETTINGS:
             deck = _ng_variant(nl, opts)
@@ -408,6 +419,12 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
                      "ngspice_pick_cpu": pick_cpu,
                      "ratio_cpu": (pick_cpu["median_cpu_s"] / tn_cpu) if pick_cpu and tn_cpu > 0 else None,
                      "load_average": os.getloadavg(), "native_engine": nat.engine,
+                     "native_nodes": "readout nets", "native_all_nets_median_s": tf,
+                     "native_all_nets_median_cpu_s": tf_cpu,
+                     "ratio_cpu_all_nets": (pick_cpu["median_cpu_s"] / tf_cpu) if pick_cpu and tf_cpu > 0 else None,
+                     "native_readout_vs_all_nets_max_diff": ro_same,
+                     "native_counters": {k: nat.counters.get(k) for k in ("events", "reductions", "segments",
+                                                                          "samples")},
                      "native_readout_err": e_nat[0], "native_node_err_V": e_nat[1], "ngspice": rows,
                      "ngspice_pick": pick, "pick_reaches_native_accuracy": bool(ok),
                      "ratio": (pick["median_s"] / tn) if pick else None}
@@ -416,7 +433,8 @@ def equal_accuracy(cases, step: float, stop: float, runs: int = 3, timeout: floa
               f"{pick and pick['readout_err']:.2e}){'' if ok else ' [does not reach native accuracy]'}: ratio "
               f"{out[case]['ratio']:.2f}x; CPU: native {tn_cpu * 1e3:.1f} ms, ngspice "
               f"{pick_cpu and pick_cpu['median_cpu_s'] * 1e3:.1f} ms, ratio {out[case]['ratio_cpu']:.2f}x "
-              f"(load {os.getloadavg()[0]:.1f})", flush=True)
+              f"(load {os.getloadavg()[0]:.1f}); all nets recorded: native {tf_cpu * 1e3:.1f} ms CPU, ratio "
+              f"{out[case]['ratio_cpu_all_nets']:.2f}x", flush=True)
     return out
 
 

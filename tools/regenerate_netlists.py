@@ -13,8 +13,8 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from circuitqp.control.qp_builder import mav_qp_example, saturation_qp_example  # noqa: E402
-from circuitqp.io.json_io import save_json  # noqa: E402
-from circuitqp.netlist.ir import atomic_write_many  # noqa: E402
+from circuitqp.io.json_io import problem_to_json, save_json  # noqa: E402
+from circuitqp.netlist.ir import WRITERS, atomic_write_many, readout_path  # noqa: E402
 from circuitqp.synth import synthesize  # noqa: E402
 
 PROBLEMS = {"mav_clf_cbf_qp": mav_qp_example, "mav_saturation_qp": saturation_qp_example}
@@ -27,8 +27,10 @@ def generate(out_dir: str) -> list:
         save_json(qp, os.path.join(out_dir, f"{name}.json"))
         design = synthesize(qp)
         path = os.path.join(out_dir, f"{name}.cir")
-        design.netlist.write(path)
-        atomic_write_many({os.path.join(out_dir, f"{name}.summary.json"):
+        # as `circuitqp synth` writes them: the readout map stores the problem (a read-back deck is certified)
+        atomic_write_many({path: WRITERS["spice"](design.netlist),
+                           readout_path(path): design.netlist.readout_json({"problem": problem_to_json(qp)}),
+                           os.path.join(out_dir, f"{name}.summary.json"):
                            json.dumps(design.summary(), indent=1, sort_keys=True) + "\n"})
         written.append((path, design.summary_line()))
     return written

@@ -125,6 +125,7 @@ def conducting_headroom(nl) -> dict:
     its diode conducted}, the other diodes in their states at ``nl``'s exact DC operating point. An inactive row
     has an open port (headroom 1) where it is, but a tolerance draw or a moved input may turn it on: the DC
     problem of every draw has a solution only if each row that may conduct keeps its headroom then."""
+    from circuitqp.errors import NetlistError, SingularCircuitError
     from circuitqp.netlist.ir import Component
     from circuitqp.realize import copy_netlist, nic_headroom
     from circuitqp.sim.dc import solve_dc
@@ -137,7 +138,13 @@ def conducting_headroom(nl) -> dict:
             if c.kind == "D" and c.role == "diode":   # linear: conducting = 1 mohm, blocking = 1 Tohm
                 r = 1e-3 if (c.name == d.name or on.get(c.name)) else 1e12
                 q.components[k] = Component("R", f"RLIN_{c.name}", c.nodes[:2], r, meta=dict(c.meta))
-        out[int(d.meta["row"])] = float(nic_headroom(q)[d.meta["row"]])
+        try:
+            out[int(d.meta["row"])] = float(nic_headroom(q)[d.meta["row"]])
+        except (SingularCircuitError, NetlistError):
+            # this row cannot conduct alongside the active ones (e.g. x_j <= ub_j while -x_j <= -lb_j conducts:
+            # two matched rows fixing one variable, a singular DC matrix): it only turns on after another turns
+            # off, so it has no "as if conducting" headroom at this point; its headroom where it is stays
+            continue
     return out
 
 
@@ -731,11 +738,19 @@ def summarize(a, prob, results, tols, bits_l, cpfs, parts, order, rows) -> tuple
     return summary, model
 
 
+def _safe_path(p) -> str:
+    from circuitqp.names import safe_path
+    return safe_path(p, 400)
+
+
 def _command(a) -> str:
-    return " ".join(["circuitqp report", str(a.problem), "--samples", str(a.samples), "--settling-samples",
+    """The command line as the report quotes it; user paths and addresses through
+    :func:`circuitqp.names.safe_path` (no backtick, angle bracket or line break reaches report.md/html)."""
+    from circuitqp.names import safe_path
+    return " ".join(["circuitqp report", safe_path(a.problem), "--samples", str(a.samples), "--settling-samples",
                      str(a.settling_samples), "--budget", f"{a.budget:g}", "--nic-design", a.nic_design,
-                     "--out", str(a.out)] +
-                    ([] if a.scheduler is None else ["--scheduler", str(a.scheduler)]))
+                     "--out", safe_path(a.out)] +
+                    ([] if a.scheduler is None else ["--scheduler", safe_path(a.scheduler)]))
 
 
 # ------------------------------------------------------------------------------------------------ plots
@@ -857,7 +872,7 @@ def _markdown(s, plots) -> str:
                                           f" ({s['settling']['count']} settled, {s['settling']['not_settled']} not "
                                           f"settled, {s['settling']['unstable']} unstable)"),
              f"- stable fraction: {f(s['stable_fraction'])}",
-             f"- error model: `{s['error_model']}`; held-out predicted RMS {f(s['validation']['predicted_rms'])} vs "
+             f"- error model: `{_safe_path(s['error_model'])}`; held-out predicted RMS {f(s['validation']['predicted_rms'])} vs "
              f"measured {f(s['validation']['measured_rms'])} (rel. diff {f(s['validation']['rel_diff'])})",
              f"- {s['notes']}", ""]
     for name, v in s["law_validation"].items():

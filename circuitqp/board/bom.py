@@ -213,6 +213,32 @@ _PARTS = {"resistor": _resistor, "conductance": _conductance, "dac": _dac, "diod
           "capacitor": _reactive, "inductor": _reactive}
 
 
+def board_rail(nic_ratio: float = 0.1, vref: float = DEFAULT_VREF, margin: float = 0.02) -> float:
+    """Array rail (V, ``synth.ArrayConfig.v_rail``) that keeps the board inside its analog window VMID +- vref/2:
+    a NIC's op-amp output swings to ``V_port + ratio (V_port - V_ref)``, ``rail (1 + ratio)`` for a port at the
+    rail and its reference at VMID, so the rail is ``vref/2 / (1 + ratio)`` less ``margin`` (relative; op-amp
+    output swing, DAC code): 2.227 V for the default ratio 0.1 (2.5 V / 1.1 x 0.98). A port and a reference of
+    opposite signs can still swing further (up to ``rail (1 + 2 ratio)``); :func:`summary` checks the real
+    operating point (``window``). ``circuitqp kicad`` synthesizes with this rail unless ``--rail`` is given."""
+    return float(vref) / 2 / (1 + float(nic_ratio)) * (1 - float(margin))
+
+
+def check_nic_ratio(nic_ratio, series: str = "E96") -> float:
+    """``nic_ratio`` as a float when R1 = ratio * 10 kohm is a value of ``series`` (the board's resistor series:
+    every resistor on the board is a member of it) and ratio is in (0, 1]; else :class:`InputError`."""
+    try:
+        k = float(nic_ratio)
+    except (TypeError, ValueError):
+        k = math.nan
+    series = eseries.normalize(series)
+    if not (0 < k <= 1) or not any(abs(v - k * FEEDBACK_R2) < 1e-9 * FEEDBACK_R2
+                                   for v in eseries.decade_values(series, 1.0, FEEDBACK_R2)):
+        ok = sorted({round(v / FEEDBACK_R2, 6) for v in eseries.decade_values(series, 1e3, FEEDBACK_R2)})
+        raise InputError(f"nic_ratio={nic_ratio!r}: R1 = ratio * {format_si(FEEDBACK_R2)} must be a value of {series} "
+                         f"and ratio in (0, 1] (e.g. {', '.join(f'{v:g}' for v in ok[:6])}, ...)")
+    return k
+
+
 def choose_parts(nl: Netlist, series: str = "E96", max_rel_error: float | None = None, tolerance: float | None = None,
             rmin: float = eseries.R_MIN, rmax: float = eseries.R_MAX, r_w: float = DIGIPOT_RW,
             vref: float = DEFAULT_VREF, dac_bits: int = DAC_BITS, quantize_sources: bool = True,
@@ -260,11 +286,7 @@ def choose_parts(nl: Netlist, series: str = "E96", max_rel_error: float | None =
                                         "realizes this element (R, self-controlled G, grounded V, D, C, L only)")
         if r is not None:
             out[c.name] = r
-    k_fixed = float(nic_ratio)
-    if not (0 < k_fixed <= 1) or not any(abs(v - k_fixed * FEEDBACK_R2) < 1e-9 * FEEDBACK_R2
-                                         for v in eseries.decade_values("E24", 1.0, FEEDBACK_R2)):
-        raise InputError(f"nic_ratio={nic_ratio!r}: R1 = ratio * {format_si(FEEDBACK_R2)} must be an E24 value "
-                         "and ratio in (0, 1]")
+    k_fixed = check_nic_ratio(nic_ratio, series)
     for c in negres:
         what = f"negative resistor {c.name} (NIC set resistor)"
         centre = _centre(c, touch, stiff)
@@ -337,7 +359,54 @@ def qp_error(nl: Netlist, snapped: Netlist) -> dict:
     scale = float(np.max(np.abs(x0))) if x0.size else 0.0
     return {"status": "ok", "max_abs": max_abs, "max_rel": max_abs / scale if scale > 0 else max_abs,
             "x_ideal": x0.tolist(), "x_snapped": x1.tolist(),
+            "voltages_ideal": {k: float(v) for k, v in r0.voltages.items()},
             "voltages_snapped": {k: float(v) for k, v in r1.voltages.items()}, "diode_on_snapped": dict(r1.diode_on)}
+
+
+#: the part groups of :func:`error_by_source` (the NIC set resistors are matched to the realized resistors, so
+#: they are one group with them)
+SOURCE_GROUPS = {"resistors_and_nics": ("resistor", "nic", "digipot"), "dac_quantization": ("dac",)}
+
+
+def error_by_source(nl: Netlist, real: dict, x_ideal) -> dict:
+    """Max |x - x_ideal| of the QP variables with only one group of :data:`SOURCE_GROUPS` at its real value (the
+    rest ideal): which part of the board's error is the resistors' E-series snapping and which the DAC's 12-bit
+    codes. A group whose circuit has no DC point gives the error text instead of a number."""
+    from circuitqp.sim.dc import solve_dc
+    x0 = np.asarray(x_ideal, float)
+    out = {}
+    for label, parts in SOURCE_GROUPS.items():
+        sub = {k: v for k, v in real.items() if v.part in parts}
+        try:
+            xs = _outputs(nl, solve_dc(snapped_netlist(nl, sub)))
+            out[label] = float(np.max(np.abs(xs - x0))) if x0.size else 0.0
+        except CircuitQPError as exc:
+            out[label] = f"no DC operating point ({type(exc).__name__})"
+    return out
+
+
+def certify_qp_error(design, err: dict) -> dict:
+    """The QP error of the snapped board against the QP itself: the digital reference optimum of
+    ``design.qp`` (:func:`circuitqp.reference.solve_reference`), the KKT certificate of the ideal circuit's
+    answer (it must pass: the unsnapped array solves the QP; the caller raises when it does not) and the KKT
+    figures of the snapped board's answer (expected to miss the ideal tolerances by the snapping error; reported,
+    not enforced). ``err`` is :func:`qp_error`'s result (with ``voltages_ideal`` / ``voltages_snapped``).
+    Returns ``{"reference": {...}, "vs_reference": {"max_abs", "max_rel"}, "ideal_certificate",
+    "snapped_certificate"}`` (certificates as :meth:`Certificate.as_dict`), plus the Certificate objects under
+    ``"_ideal"``/``"_snapped"`` for the caller."""
+    from circuitqp.reference import solve_reference
+    ref = solve_reference(design.qp)
+    a0 = design.answer(err["voltages_ideal"], reference_x=ref.x)
+    a1 = design.answer(err["voltages_snapped"], reference_x=ref.x)
+    xr = np.asarray(ref.x, float)
+    x1 = np.asarray(a1.x, float)
+    d = float(np.max(np.abs(x1 - xr))) if xr.size else 0.0
+    scale = float(np.max(np.abs(xr))) if xr.size else 0.0
+    return {"reference": {"solver": ref.solver, "objective": float(ref.objective), "x": xr.tolist()},
+            "vs_reference": {"max_abs": d, "max_rel": d / scale if scale > 0 else d,
+                             "objective_snapped": float(design.qp.objective(x1))},
+            "ideal_certificate": a0.certificate.as_dict(), "snapped_certificate": a1.certificate.as_dict(),
+            "_ideal": a0.certificate, "_snapped": a1.certificate}
 
 
 def natural_key(s: str):
@@ -360,20 +429,42 @@ def bom_rows(board) -> list:
     return rows
 
 
+#: first characters a spreadsheet reads as a formula (OWASP "CSV injection"), plus tab / carriage return
+FORMULA_LEAD = ("=", "+", "-", "@", "\t", "\r")
+
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def csv_cell(v) -> str:
+    """A BOM cell that no spreadsheet evaluates and every CSV reader reads back: control characters (line
+    breaks, tabs) become spaces, and text starting with one of :data:`FORMULA_LEAD` gets a leading ``'``
+    (numbers are written as numbers)."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return str(v)
+    t = _CONTROL.sub(" ", str(v))
+    return "'" + t if t.startswith(FORMULA_LEAD) else t
+
+
 def bom_csv(board) -> str:
-    """The BOM as CSV text (header :data:`BOM_COLUMNS`, ``\\n`` line ends)."""
+    """The BOM as CSV text (header :data:`BOM_COLUMNS`, ``\\n`` line ends; every text cell through
+    :func:`csv_cell`, so none starts with ``= + - @``)."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=BOM_COLUMNS, lineterminator="\n")
     w.writeheader()
     for row in bom_rows(board):
-        w.writerow(row)
+        w.writerow({k: csv_cell(v) for k, v in row.items()})
     return buf.getvalue()
 
 
-def summary(nl: Netlist, board, solve: bool = True) -> dict:
+def summary(nl: Netlist, board, solve: bool = True, design=None) -> dict:
     """BOM summary: part counts by kind, worst snapping errors, digipot codes, DAC/ADC channel maps and (``solve``)
     the QP error of the snapped circuit from :func:`qp_error`, with warnings for node voltages outside the
-    analog window VMID +- VREF/2."""
+    analog window VMID +- VREF/2. With ``design`` (the :class:`circuitqp.synth.Design` of ``nl``) the error is
+    also certified against the QP (:func:`certify_qp_error`: ``qp_error["vs_reference"]``,
+    ``qp_error["ideal_certificate"]``, ``qp_error["snapped_certificate"]``); ``qp_error["certified"]`` says
+    whether it was. The ideal circuit's :class:`Certificate` is kept on the returned dict's ``"_certificate"``
+    key (not JSON; :func:`export` pops it)."""
     real = board.realizations
     by_kind = {}
     for p in board.parts:
@@ -413,16 +504,49 @@ def summary(nl: Netlist, board, solve: bool = True) -> dict:
             out["warnings"].append(f"the snapped circuit has no DC operating point ({type(exc).__name__}); "
                                    "use a finer series or trim the NICs")
             return out
+        cert = certify_qp_error(design, err) if design is not None else None
+        err.pop("voltages_ideal")
         volts = err.pop("voltages_snapped")
         on = err.pop("diode_on_snapped")
         out["qp_error"] = err
+        err["by_source"] = error_by_source(nl, real, err["x_ideal"])
+        err["certified"] = cert is not None
+        if cert is not None:
+            out["_certificate"] = cert.pop("_ideal")
+            err["snapped_certificate_ok"] = bool(cert.pop("_snapped").ok)
+            err.update(cert)
         window = board.vref / 2
-        high = {n: v for n, v in volts.items() if n != GROUND and abs(v) > window}
+        # rows whose diode is off in the snapped solution: their centre may sit beyond the window (an inactive row
+        # of a matched NIC has almost no net conductance); its NIC op-amp then saturates while the diode stays
+        # off, which does not move the answer: warned, not failed. Variable nodes and the nodes and NICs of
+        # conducting or equality rows must stay inside.
+        var_nodes = set(nl.readout.nodes) if nl.readout is not None else set()
+        row_of, diode_of = {}, {}
+        for c in nl.components:
+            r = (c.meta or {}).get("row")
+            if r is None:
+                continue
+            if c.kind == "D":
+                diode_of[r] = c.name
+            for n in c.nodes[:2]:
+                if n != GROUND and n not in var_nodes:
+                    row_of.setdefault(n, r)
+
+        def inactive(r):
+            return r is not None and r in diode_of and not on.get(diode_of[r], False)
+        high_all = {n: v for n, v in volts.items() if n != GROUND and abs(v) > window}
+        benign = {n: v for n, v in high_all.items() if inactive(row_of.get(n))}
+        high = {n: v for n, v in high_all.items() if n not in benign}
+        nic_out, benign_nic = {}, {}
+        out["window"] = {"volts": window, "ok": True, "nodes_outside": len(high), "worst_node": None,
+                         "nic_outputs_outside": nic_out, "inactive_rows_outside": []}
         if high:
             worst_n = max(high, key=lambda n: abs(high[n]))
+            out["window"]["worst_node"] = [worst_n, high[worst_n]]
             out["warnings"].append(f"{len(high)} node voltage(s) exceed the analog window +-{window:g} V around "
                                    f"VMID (worst {worst_n} = {high[worst_n]:.4g} V)")
         nic_diode = {g: d for d, g in board.commuted.items()}
+        nl_comp = {c.name: c for c in nl.components}
         for g, (port, ref) in sorted(board.nic_ports.items()):
             vref_node = volts.get(ref, 0.0)
             if g in nic_diode:   # board node between NIC and superdiode: V(stiff end) when on, V(port) when off
@@ -432,6 +556,17 @@ def summary(nl: Netlist, board, solve: bool = True) -> dict:
             k = real[g].extra.get("ratio", 1.0)
             vo = volts.get(port, 0.0) + k * (volts.get(port, 0.0) - vref_node)
             if abs(vo) > window:
+                if inactive((nl_comp[g].meta or {}).get("row")):
+                    benign_nic[g] = vo
+                    continue
+                nic_out[g] = vo
                 out["warnings"].append(f"NIC {g}: op-amp output {vo:.4g} V exceeds the +-{window:g} V window")
+        rows = sorted({row_of[n] for n in benign} | {(nl_comp[g].meta or {}).get("row") for g in benign_nic})
+        out["window"]["inactive_rows_outside"] = rows
+        if rows:
+            out["warnings"].append(f"inactive row(s) {', '.join(map(str, rows[:10]))}: a node or NIC output beyond "
+                                   f"the +-{window:g} V window while the row's diode is off (its NIC op-amp "
+                                   "saturates; the answer holds as long as the row stays off, its turn-on is slower)")
+        out["window"]["ok"] = not high and not nic_out
     return out
 

@@ -55,6 +55,8 @@ _PATH = re.compile(r"^[A-Za-z0-9_./+-]+$")
 #: row diodes (``circuitqp.board.model.DIODE_MODEL``): forward drop N*Vt*ln(1 + I/IS) = 58 nV at 4.7 mA
 #: (IS = 1e-12 A) in ngspice, an ideal switch natively.
 ROW_DIODE_N = 1e-7
+#: ngspice ``.options gmin`` of the board deck (S): see :func:`board_deck`
+GMIN = 1e-15
 
 
 def _note(s, limit: int = 300) -> str:
@@ -304,6 +306,12 @@ def board_deck(nl: Netlist, ideal: Netlist | None = None, tran: dict | None = No
     else:
         out.meta["subckts"] = [f"* vendor op-amp model {vendor}, pins {' '.join(PINS)} (built-in model not written)",
                                f".include {opamp_include}"]
+    # ngspice's default GMIN (1e-12 S across every junction, also what its gmin stepping ends on) leaks
+    # ~1e-12 A per reverse-biased macro-model clamp diode into high-impedance gain nodes: on a 30-variable MPC
+    # board that moved the operating point by 14 mV and failed the answer's certificate, while the native engine
+    # (no GMIN) certified. 1e-15 S makes ngspice simulate the circuit the native engine does (measured: 14 mV ->
+    # < 1 mV there; tests/board/test_board_strangers.py).
+    out.options.setdefault("gmin", GMIN)
     text = write_spice(out, tran=tran)
     lines = {}
     for k, v in notes.items():

@@ -7,6 +7,7 @@ E96 and E48 are every second / fourth member of E192 and agree with the formula.
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 
 from circuitqp.errors import InputError, RangeError
@@ -66,7 +67,13 @@ def normalize(series: str) -> str:
 
 
 def decade_values(series: str, vmin: float = R_MIN, vmax: float = R_MAX) -> list:
-    """All series values in [vmin, vmax] (ascending), e.g. ohms from 1 to 10 M."""
+    """All series values in [vmin, vmax] (ascending), e.g. ohms from 1 to 10 M (a fresh list; the table is
+    computed once per (series, vmin, vmax))."""
+    return list(_decade_values(normalize(series), float(vmin), float(vmax)))
+
+
+@functools.lru_cache(maxsize=64)
+def _decade_values(series: str, vmin: float, vmax: float) -> tuple:
     mant = series_values(series)
     out = []
     lo = math.floor(math.log10(vmin)) - 1
@@ -76,7 +83,7 @@ def decade_values(series: str, vmin: float = R_MIN, vmax: float = R_MAX) -> list
             v = float(f"{m}e{e}")  # exact decimal -> nearest double, no drift from m * 10**e
             if vmin * (1 - 1e-12) <= v <= vmax * (1 + 1e-12):
                 out.append(v)
-    return out
+    return tuple(out)
 
 
 def worst_case_error(series: str) -> float:

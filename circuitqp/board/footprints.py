@@ -37,7 +37,10 @@ from dataclasses import dataclass
 
 from circuitqp.errors import NetlistError
 
-_FP_RE = re.compile(r"^([A-Za-z0-9_.+\-]+):([A-Za-z0-9_.+\-,]+)$")
+_FP_RE = re.compile(r"^([A-Za-z0-9_][A-Za-z0-9_.+\-]*):([A-Za-z0-9_][A-Za-z0-9_.+\-,]*)$")
+#: the one placeholder a footprint may carry: the pin count of a connector, ``{n}`` or ``{n:02d}`` (any other
+#: brace is refused: a footprint is never a Python format string)
+_N_TOKEN = re.compile(r"\{n(?::0?([1-9])d)?\}")
 
 
 class FootprintError(NetlistError):
@@ -145,17 +148,36 @@ def footprint_for(cls: str, mapping: dict, comp=None, n: int | None = None) -> s
         raise MissingFootprintError(f"{who}: no footprint mapped for part class {cls!r} "
                                     f"(pass footprints={{{cls!r}: 'Library:Footprint'}})")
     if n is not None:
-        fp = fp.format(n=n)
+        fp = expand_footprint(fp, n, where=f"footprint of {who}")
     parse_footprint(fp, where=f"footprint of {who}")
     return fp
 
 
+def expand_footprint(fp: str, n: int, where: str = "footprint") -> str:
+    """``fp`` with its pin-count placeholder (``{n}`` or ``{n:02d}``) replaced by ``n``; any other ``{``/``}``
+    raises :class:`FootprintError` (user text is never used as a format string)."""
+    out = _N_TOKEN.sub(lambda m: f"{int(n):0{int(m.group(1) or 0)}d}", fp)
+    if "{" in out or "}" in out:
+        raise FootprintError(f"{where}: {fp!r}: the only placeholder a footprint may carry is {{n}} or {{n:02d}} "
+                             "(the connector's pin count)")
+    return out
+
+
 def merged_footprints(user: dict | None) -> dict:
-    """Defaults updated by the caller's mapping; every non-None value must parse as ``Library:Footprint``."""
+    """Defaults updated by the caller's mapping; every key must be a part class of :data:`DEFAULT_FOOTPRINTS` or
+    ``name:COMPONENT`` / ``role:ROLE``, every non-None value must parse as ``Library:Footprint`` (after the
+    connector placeholder, :func:`expand_footprint`). Raises :class:`FootprintError` naming the entry."""
     out = dict(DEFAULT_FOOTPRINTS)
     for k, v in (user or {}).items():
+        k = str(k)
+        if k not in DEFAULT_FOOTPRINTS and not (k.startswith(("name:", "role:")) and len(k) > 5):
+            raise FootprintError(f"footprints[{k!r}]: unknown part class (classes: {', '.join(DEFAULT_FOOTPRINTS)}; "
+                                 "or name:COMPONENT, role:ROLE)")
         if v is not None:
-            parse_footprint(v.format(n=1) if "{n" in v else v, where=f"footprints[{k!r}]")
+            if not isinstance(v, str):
+                raise FootprintError(f"footprints[{k!r}]: {v!r} is not a KiCad footprint of the form "
+                                     "'Library:Footprint'")
+            parse_footprint(expand_footprint(v, 1, where=f"footprints[{k!r}]"), where=f"footprints[{k!r}]")
         out[k] = v
     return out
 
@@ -168,14 +190,23 @@ _TEMPLATES = {}
 
 def skidl_module():
     """Import SKiDL quietly: its import-time warnings about missing KiCad symbol directories are swallowed, its
-    console handlers are limited to errors, and the ``*.log``/``*.erc`` files it opens in the working directory
-    are closed and removed."""
+    console handlers are limited to errors, and the ``*.log``/``*.erc`` files it opens at import are opened in a
+    private temporary directory and removed there. (SKiDL opens ``<script>.log`` in the working directory with
+    mode "w" and deletes it: it truncated and deleted a user's own ``__init__.log``, and two ``circuitqp kicad``
+    runs in one directory raced on it — "FileNotFoundError: __init__.log".)"""
     global _SKIDL
     if _SKIDL is None:
-        with contextlib.redirect_stderr(io.StringIO()):
-            import skidl
-            from skidl.logger import stop_log_file_output
-        stop_log_file_output()
+        import tempfile
+        with tempfile.TemporaryDirectory(prefix="circuitqp-skidl-") as tmp:
+            here = os.getcwd()
+            os.chdir(tmp)
+            try:
+                with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+                    import skidl
+                    from skidl.logger import stop_log_file_output
+                    stop_log_file_output()       # removes the files by their relative names: still in tmp
+            finally:
+                os.chdir(here)
         for name in ("skidl", "ERC_Logger"):
             for h in logging.getLogger(name).handlers:
                 if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):

@@ -1,8 +1,9 @@
-"""KiCad PCB netlist (``.net``, KiCad 6-8 s-expression *export* format) for a QP circuit, written with SKiDL.
+"""KiCad PCB netlist (``.net``, KiCad 6-8 s-expression *export* format) for a QP circuit.
 
 :func:`build_board` turns the netlist IR into a board: real parts with values (:func:`bom.choose_parts`), footprints,
-pins on nets, stable reference designators; :func:`write_kicad` writes it through SKiDL's KiCad-8 netlist
-generator; :func:`export` writes the ``.net`` file, the BOM CSV and returns the BOM summary.
+pins on nets, stable reference designators; :func:`write_kicad` writes the netlist directly, in O(n log n) (the
+same bytes as SKiDL's KiCad-8 generator, which it replaces; symbols and pin types still come from SKiDL's bundled
+KiCad libraries); :func:`export` writes the ``.net`` file, the BOM CSV and returns the BOM summary.
 
 Board topology (single +5 V supply; the IR's ground ``0`` is the buffered mid-rail ``VMID`` = 2.5 V)
 
@@ -27,22 +28,23 @@ Board topology (single +5 V supply; the IR's ground ``0`` is the buffered mid-ra
   (I2C with 4.7 k pull-ups, LDAC/CLR with 10 k pull-ups, SPI + chip selects); 100 nF per IC, 10 uF bulk.
 
 Stability: references are assigned per prefix in order of (category, natural order of a key derived from the IR
-component name, e.g. ``Gneg_0/RSET``), and each footprint's tstamp is SKiDL's uuid5 of that key, so regenerating
-an unchanged design is byte-identical and re-importing after a change updates the existing board. SKiDL's
-wall-clock ``date`` and script path ``source`` header fields are replaced by fixed text.
+component name, e.g. ``Gneg_0/RSET``), and each footprint's tstamp is the uuid5 of that key (SKiDL's namespace,
+so boards made from earlier files stay linked), so regenerating an unchanged design is byte-identical and
+re-importing after a change updates the existing board. The header's ``date`` is empty, its ``source`` the title.
 """
 from __future__ import annotations
 
 import json
 import re
+import uuid
 from dataclasses import dataclass, field
 
-from circuitqp.errors import InputError, NetlistError
+from circuitqp.errors import CertificateError, InputError, NetlistError
 from circuitqp.names import safe_text
 from circuitqp.board import bom, eseries
 from circuitqp.board.bom import natural_key
 from circuitqp.board.eseries import format_si
-from circuitqp.board.footprints import (DAC_CHANNELS, DIGIPOT_RAB, MAX_CONNECTOR_PINS, PARTS, PartSpec,
+from circuitqp.board.footprints import (DAC_CHANNELS, DIGIPOT_RAB, MAX_CONNECTOR_PINS, PARTS, FootprintError, PartSpec,
                                           connector_spec, footprint_for, merged_footprints, skidl_module,
                                           symbol_pins, _symbol_template)
 from circuitqp.netlist.ir import GROUND, Netlist, atomic_write_many
@@ -51,6 +53,20 @@ GND, P5V, VMID, VMID_DIV = "GND", "+5V", "VMID", "VMID_DIV"
 CAT_ARRAY, CAT_NIC, CAT_DIODE, CAT_DIGIPOT, CAT_DAC, CAT_BOARD = range(6)
 PREFIX = {"resistor": "R", "capacitor": "C", "capacitor_bulk": "C", "inductor": "L", "opamp": "U", "diode": "D",
           "digipot": "U", "dac": "U", "connector": "J"}
+
+
+class SnappedCircuitError(CertificateError):
+    """The circuit with the board's real (snapped) part values has no DC operating point: the board would not
+    solve the QP (CLI exit code 4). ``.summary`` is the BOM summary computed so far."""
+
+    def __init__(self, message, summary=None):
+        super().__init__(message)
+        self.summary = summary
+
+
+class BoardWindowError(SnappedCircuitError):
+    """The snapped board's DC operating point puts a node or a NIC op-amp output outside the analog window
+    VMID +- VREF/2 (the supply rails): the real board would saturate (CLI exit code 4)."""
 
 
 @dataclass
@@ -168,7 +184,21 @@ def build_board(nl: Netlist, series: str = "E96", footprints: dict | None = None
         raise InputError(f"nic_port={nic_port!r}: use 'ocs' (inverting input) or 'scs' (non-inverting input)")
     nl.check()
     fps = merged_footprints(footprints)
+    names, roles = {c.name for c in nl.components}, {c.role for c in nl.components if c.role}
+    for k in footprints or {}:
+        kind, _, what = str(k).partition(":")
+        if (kind == "name" and what not in names) or (kind == "role" and what not in roles):
+            raise FootprintError(f"footprints[{k!r}]: the netlist has no component "
+                                 f"{'named' if kind == 'name' else 'with role'} {what!r}")
+    if nl.readout is not None:
+        have = set(nl.nets())
+        missing = [n for n in nl.readout.nodes if n != GROUND and n not in have]
+        if missing:
+            raise NetlistError(f"readout node(s) {', '.join(repr(n) for n in missing[:5])} are not nets of the "
+                               f"netlist {safe_text(nl.title, 60)!r} (a readout map of another circuit, or node "
+                               "names the deck reader renamed)")
     real = bom.choose_parts(nl, series, vref=vref, **realize_kw)
+    b_series = eseries.normalize(series)
     b = _Builder(nl, fps, real)
     stiff = _stiff_nodes(nl)
     net = kicad_net
@@ -326,6 +356,8 @@ def build_board(nl: Netlist, series: str = "E96", footprints: dict | None = None
                 b.ir(chan["ir"], i1, key, f"p{j}b", "digipot")
                 b.dpot[chan["name"]] = (key, f"P{j}", rab, chan["code"])
                 codes.append(f"P{j}={chan['code']}")
+            for j in range(len(pair), 2):   # an unused rheostat channel: its terminals tied to VMID, not floating
+                pins[f"p{j}w"] = pins[f"p{j}a"] = pins[f"p{j}b"] = VMID
             code = DIGIPOT_RAB[rab]
             irs = [chan["ir"] for chan in pair if chan["name"] == chan["ir"]]
             fields = {"Channels": ",".join(f"P{j}={chan['name']}" for j, chan in enumerate(pair)),
@@ -385,15 +417,18 @@ def build_board(nl: Netlist, series: str = "E96", footprints: dict | None = None
 
     signals = []
     n_bus = (n_dacs + 2) // 3
+    # pull-ups: values of the board's own series (4.7k in E24/E192, 4.75k in E96), 1 % parts
+    pull_i2c = format_si(eseries.snap(4.7e3, b_series, 1.0))
+    pull_ctl = format_si(eseries.snap(10e3, b_series, 1.0))
     for bus in range(n_bus):
         for sig in (f"SCL{bus}", f"SDA{bus}"):
             signals.append(sig)
-            b.add(f"{B}/PU/{sig}", "resistor", CAT_BOARD, "4.7k", {"1": sig, "2": P5V}, "1%",
+            b.add(f"{B}/PU/{sig}", "resistor", CAT_BOARD, pull_i2c, {"1": sig, "2": P5V}, "1%",
                   {"Function": f"I2C pull-up {sig}"})
     if n_dacs:
         for sig in ("DAC_LDAC", "DAC_CLR"):
             signals.append(sig)
-            b.add(f"{B}/PU/{sig}", "resistor", CAT_BOARD, "10k", {"1": sig, "2": P5V}, "1%",
+            b.add(f"{B}/PU/{sig}", "resistor", CAT_BOARD, pull_ctl, {"1": sig, "2": P5V}, "1%",
                   {"Function": f"pull-up {sig} (active low)"})
     if n_dpot_ics:
         signals += ["SPI_SCK", "SPI_MOSI"] + [f"DPOT_CS{k}" for k in range(n_dpot_ics)]
@@ -457,11 +492,98 @@ class _LibName:
 
 _DATE_RE = re.compile(r'\(date "(?:[^"\\]|\\.)*"\)')
 _SOURCE_RE = re.compile(r'\(source "(?:[^"\\]|\\.)*"\)')
+#: SKiDL's uuid5 namespace for footprint tstamps (uuid5(NS, "." + key)); kept so that boards imported from files
+#: written by earlier versions stay linked by UUID.
+_TSTAMP_NS = uuid.UUID("7026fcc6-e1a0-409e-aaf4-6a17ea82654f")
+_ESCAPES = str.maketrans({"\\": "\\\\", '"': '\\"', "\n": "\\n", "\r": "\\r"})
+_SYMBOLS = {}
+
+
+def kicad_quote(s) -> str:
+    """``s`` as a KiCad s-expression string: double quotes, with ``\\``, ``"``, LF and CR escaped as KiCad's own
+    writer escapes them (its reader undoes exactly these)."""
+    return '"' + str(s).translate(_ESCAPES) + '"'
+
+
+def _symbol_info(lib: str, symbol: str) -> tuple:
+    """``(symbol name, datasheet, {pin number: KiCad pin type})`` of a bundled KiCad symbol (cached)."""
+    key = (lib, symbol)
+    if key not in _SYMBOLS:
+        tmpl = _symbol_template(lib, symbol)
+        types = {}
+        for pin in tmpl.pins:
+            num, _, ptype = pin.get_pin_info()
+            types[str(num)] = ptype
+        _SYMBOLS[key] = (tmpl.name, str(getattr(tmpl, "datasheet", "") or ""), types)
+    return _SYMBOLS[key]
+
+
+def _sexp(node, depth: int, out: list) -> None:
+    """Append ``node`` = ``(head, item, ...)`` (items: str -> quoted, int -> bare, tuple -> sub-expression on
+    its own line, indented 2 spaces per level) to ``out``. Linear in the size of the tree."""
+    out.append("(" + node[0])
+    pad = None
+    for it in node[1:]:
+        if isinstance(it, tuple):
+            if pad is None:
+                pad = "\n" + "  " * (depth + 1)
+            out.append(pad)
+            _sexp(it, depth + 1, out)
+        elif isinstance(it, int):
+            out.append(f" {it}")
+        else:
+            out.append(" " + kicad_quote(it))
+    out.append(")")
 
 
 def write_kicad(board: Board) -> str:
-    """KiCad ``.net`` text for ``board`` (SKiDL KiCad-8 generator; header date/source fixed for byte-identical
-    regeneration)."""
+    """KiCad ``.net`` text (s-expression *export* netlist, read by KiCad 6-8's Import Netlist) for ``board``,
+    written directly (linear in the board size apart from the sorts): components sorted by reference, nets by
+    name (codes from 1), nodes by ``ref/pin``, pin types from KiCad's symbols; header date empty and source
+    ``circuitqp: <title>``, so regeneration is byte-identical. Same bytes as the SKiDL KiCad-8 writer it
+    replaces (``tests/board/test_kicad_writer.py``)."""
+    source = f"circuitqp: {safe_text(board.title, 200, fallback='circuitqp')}"
+    tool = f"SKiDL ({getattr(skidl_module(), '__version__', '')})"   # the tool field as before (informational)
+    comments = tuple(("comment", ("number", str(i)), ("value", "")) for i in range(1, 10))
+    sheet = ("sheet", ("number", 1), ("name", "/"), ("tstamps", "/"),
+             ("title_block", ("title",), ("company",), ("rev",), ("date",), ("source", source), *comments))
+    comps, nets = [], {}
+    refs = set()
+    for p in sorted(board.parts, key=lambda p: str(p.ref)):
+        if p.ref in refs:
+            raise NetlistError(f"internal: duplicate reference {p.ref}")
+        refs.add(p.ref)
+        name, datasheet, ptypes = _symbol_info(p.spec.lib, p.spec.symbol)
+        desc, fp = p.spec.description, p.footprint
+        fields = [(k, str(v)) for k, v in {"Tolerance": p.tolerance, "MPN": p.mpn, "Kind": p.kind,
+                                          **p.fields}.items() if v]
+        fields += [("Description", desc), ("Footprint", fp), ("Datasheet", datasheet), ("SKiDL Tag", p.key)]
+        comps.append(("comp", ("ref", p.ref), ("value", str(p.value)), ("description", desc), ("footprint", fp),
+                      ("fields", *(("field", ("name", k), v) if v else ("field", ("name", k)) for k, v in fields)),
+                      ("libsource", ("lib", p.spec.lib), ("part", name)),
+                      ("sheetpath", ("names", "/"), ("tstamps", "/")),
+                      ("tstamps", str(uuid.uuid5(_TSTAMP_NS, "." + p.key)))))
+        for num, n in p.pins.items():
+            if num not in ptypes:
+                raise NetlistError(f"internal: {p.spec.lib}:{p.spec.symbol} has no pin {num} ({p.ref})")
+            nets.setdefault(n, []).append((f"{p.ref}/{num}/", p.ref, num, ptypes[num]))
+    net_nodes = []
+    for code, n in enumerate(sorted(nets), 1):
+        nodes = sorted(nets[n])
+        net_nodes.append(("net", ("code", code), ("name", n), ("class", "Default"),
+                          *(("node", ("ref", r), ("pin", num), ("pintype", t)) for _, r, num, t in nodes)))
+    tree = ("export", ("version", "D"),
+            ("design", ("source", source), ("date", ""), ("tool", tool), sheet),
+            ("components", *comps), ("nets", *net_nodes))
+    out = []
+    _sexp(tree, 0, out)
+    out[0] = "(export "       # KiCad's PCB editor expects a space after the opening keyword (as SKiDL writes it)
+    return "".join(out)
+
+
+def _write_kicad_skidl(board: Board) -> str:
+    """The former SKiDL KiCad-8 writer (quadratic in the board size), kept as the reference of the law test
+    ``tests/board/test_kicad_writer.py``; not used by circuitqp."""
     sk = skidl_module()
     from skidl import KICAD8, Circuit, Net
     circ = Circuit()
@@ -493,13 +615,41 @@ def write_kicad(board: Board) -> str:
 
 def export(nl: Netlist, net_path: str, series: str = "E96", bom_path: str | None = None,
            summary_path: str | None = None, footprints: dict | None = None, solve: bool = True,
-           **kw) -> dict:
+           design=None, **kw) -> dict:
     """Write the KiCad netlist ``net_path`` (and the BOM CSV ``bom_path``, the summary JSON ``summary_path``)
-    atomically; return the BOM summary (:func:`bom.summary`; ``solve`` adds the snapped-circuit QP error)."""
+    atomically; return the BOM summary (:func:`bom.summary`; ``solve`` adds the snapped-circuit QP error,
+    certified against ``design.qp`` when ``design`` is given).
+
+    Nothing is written when the answer cannot be trusted (``solve``): the ideal circuit's answer failing its KKT
+    certificate (``CertificateError``, exit code 4: the array itself does not solve the QP), or the snapped
+    circuit having no DC operating point (``SnappedCircuitError``, exit code 4: the board would not work; use a
+    finer series), or its operating point leaving the analog window at a variable node or a conducting row
+    (``BoardWindowError``, exit code 4: the op-amps would saturate; see :func:`bom.summary`, ``window``)."""
     board = build_board(nl, series=series, footprints=footprints, **kw)
-    text = write_kicad(board)
-    summ = bom.summary(nl, board, solve=solve)
-    files = {net_path: text}
+    summ = bom.summary(nl, board, solve=solve, design=design)
+    cert = summ.pop("_certificate", None)
+    if cert is not None:
+        cert.raise_if_failed()
+    if solve and summ.get("qp_error", {}).get("status") == "failed":
+        raise SnappedCircuitError(f"the board's snapped {board.series} values leave the circuit without a DC "
+                                  f"operating point ({summ['qp_error']['error']}); use a finer --series (or "
+                                  "--nic pair, when --nic single)", summ)
+    win = summ.get("window") if solve else None
+    if win is not None and not win["ok"]:
+        what = []
+        if win["nodes_outside"]:
+            n, v = win["worst_node"]
+            what.append(f"{win['nodes_outside']} node(s) (worst {n} = {v:.4g} V)")
+        if win["nic_outputs_outside"]:
+            g = max(win["nic_outputs_outside"], key=lambda k: abs(win["nic_outputs_outside"][k]))
+            what.append(f"{len(win['nic_outputs_outside'])} NIC op-amp output(s) (worst {g} = "
+                        f"{win['nic_outputs_outside'][g]:.4g} V)")
+        raise BoardWindowError(f"the snapped board's operating point leaves the +-{win['volts']:g} V analog window "
+                               f"around VMID at {' and '.join(what)}: the op-amps would saturate, so the board does "
+                               f"not give the computed QP error (max_rel {summ['qp_error'].get('max_rel', 0):.3g}); "
+                               "rescale the design (--rail, --r-min/--r-max), use a finer --series, or pass "
+                               "--no-solve to write the files unchecked", summ)
+    files = {net_path: write_kicad(board)}
     if bom_path:
         files[bom_path] = bom.bom_csv(board)
     if summary_path:

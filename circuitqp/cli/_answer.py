@@ -28,3 +28,29 @@ def enforce(cert) -> None:
     """Raise CertificateError (exit 4; condition and row in the message) when ``cert`` failed."""
     if cert is not None:
         cert.raise_if_failed()
+
+
+def certified_deck_answer(readout_file: str, voltages: dict, engine: str | None = None):
+    """(x (n,), Certificate or None) of a simulated deck written by ``circuitqp synth``: x from the readout map in
+    ``readout_file`` (OUT.readout.json) at ``voltages`` ({node: V}, e.g. a transient's final values), certified
+    (multipliers from the row centre voltages, reference daqp/qpoases) against the problem the file stores under
+    ``"problem"`` with the tolerance of ``engine`` (circuitqp.certificate.default_tol; default "transient-opamp"
+    when the file says ``"realization": "opamp"``, else "transient"). (x, None) when the file holds no problem (a
+    deck from before the problem was stored, or not written by synth)."""
+    import json
+
+    from circuitqp.certificate import certify_voltages, default_tol
+    from circuitqp.io.json_io import problem_from_json
+    from circuitqp.netlist.ir import Readout
+    from circuitqp.reference import solve_reference
+    with open(readout_file) as fh:
+        d = json.load(fh)
+    readout = Readout.from_json(d)
+    if "problem" not in d:
+        return np.asarray(readout.apply(voltages), float), None
+    qp = problem_from_json(d["problem"], f"{readout_file}: problem")
+    if engine is None:
+        engine = "transient-opamp" if d.get("realization") == "opamp" else "transient"
+    x, _, cert = certify_voltages(qp, readout, voltages, reference_x=solve_reference(qp).x,
+                                  tol=default_tol(engine))
+    return np.asarray(x, float), cert

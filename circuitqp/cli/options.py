@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 
 # ------------------------------------------------------------------------------------------------ parsing
@@ -22,6 +23,27 @@ def parse_quantity(text: str, what: str = "value") -> float:
     return float(_pq(s, what))
 
 
+_QUANTITY = re.compile(r"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?(meg|mil|[tgkmunpf])?([a-z%]*)$", re.I)
+_UNIT_WORDS = {"ohm": ("ohm", "ohms"), "v": ("v",), "s": ("s",), "f": ("f",), "hz": ("hz",), "a": ("a",),
+               "h": ("h",)}
+
+
+def _unit_ok(text: str, unit: str) -> bool:
+    """Letters after the number and its scale suffix are a unit: the option's own (its base unit: ``pF`` -> F)
+    when it declares one, else any of ohm, V, s, F, Hz, A, H (SPICE would ignore any letters: ``2min`` would read
+    as 2 ms, ``1x`` as 1)."""
+    m = _QUANTITY.match(str(text).strip())
+    if m is None or not m.group(2):
+        return True
+    word = m.group(2).lower()
+    base = unit.lower()
+    if base[1:] in _UNIT_WORDS and base[:1] in "pnumk":
+        base = base[1:]
+    if base in _UNIT_WORDS:
+        return word in _UNIT_WORDS[base]
+    return any(word in words for words in _UNIT_WORDS.values())
+
+
 def _num(text, unit: str, integer: bool = False):
     if integer:
         try:
@@ -33,6 +55,9 @@ def _num(text, unit: str, integer: bool = False):
     except Exception:   # noqa: BLE001 - any parse failure is the same user mistake
         raise argparse.ArgumentTypeError(f"need a number{f' ({unit})' if unit else ''}, e.g. 1e-6 or 1u; "
                                          f"got {text!r}") from None
+    if not _unit_ok(text, unit):
+        raise argparse.ArgumentTypeError(f"{text!r}: unknown unit after the number (scale suffixes T G MEG K M U N P "
+                                         f"F MIL{f', then {unit!r}' if unit else ''}; M is milli, as in SPICE)")
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"need a finite number, got {text!r}")
     return v

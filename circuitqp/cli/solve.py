@@ -56,6 +56,7 @@ class Solve(Command):
         if refining and args.regularize:
             raise InputError("--regularize changes the problem; with --rounds use --rho (proximal rounds solve "
                              "the original QP)")
+        args.one_shot = not refining
         if args.engine == "native" and not refining:
             args.rounds = 0        # the native engine's answer is the refinement driver's round 0
 
@@ -65,7 +66,12 @@ class Solve(Command):
         from circuitqp.io import load_problem
         from circuitqp.reference import solve_reference
         from circuitqp.synth import synthesize
-        design = synthesize(load_problem(args.problem), **O.synth_kwargs(args))
+        from circuitqp.errors import NotPositiveDefiniteError
+        qp = load_problem(args.problem)
+        try:
+            design = synthesize(qp, **O.synth_kwargs(args))
+        except NotPositiveDefiniteError as exc:
+            _refuse_singular(qp, exc, args.problem)
         ref = solve_reference(design.qp)
         if args.engine == "ideal":
             from circuitqp.sim.dc import solve_dc
@@ -96,8 +102,17 @@ class Solve(Command):
         from circuitqp.io import load_problem
         from circuitqp.refine import board_variations, refine
         kw = O.synth_kwargs(args)
+        from circuitqp.errors import NotPositiveDefiniteError
+        qp = load_problem(args.problem)
+        qp.check_semidefinite()      # a nonconvex H is refused (exit 2), never "refined" into a wrong answer
+        if getattr(args, "one_shot", False):
+            # one-shot native answer (round 0): a singular H is refused as on the ideal engine, not proximal-solved
+            try:   # --regularize: the same problem H + EPS*I as the ideal engine's one-shot answer
+                qp = qp.check_convex(regularize=args.regularize)
+            except NotPositiveDefiniteError as exc:
+                _refuse_singular(qp, exc, args.problem)
         board = board_variations(args.tolerance) if (args.tolerance or args.board_seed is not None) else None
-        res = refine(load_problem(args.problem), engine=args.engine, rounds=args.rounds, rho=args.rho, board=board,
+        res = refine(qp, engine=args.engine, rounds=args.rounds, rho=args.rho, board=board,
                      board_seed=args.board_seed, timeout=args.timeout, config=kw["config"], hessian=args.hessian,
                      accelerate=args.accelerate or "auto")
         last = res.rounds[-1]
@@ -113,6 +128,16 @@ class Solve(Command):
             print(f"x = {np.array2string(np.asarray(res.x), precision=8)}")
         enforce(last.certificate)
         return 0
+
+
+def _refuse_singular(qp, exc, problem: str):
+    """Re-raise NotPositiveDefiniteError ``exc`` of a one-shot solve: "H is not convex" for a nonconvex H, else
+    with the hint that ``--rounds K`` solves a positive semidefinite H exactly."""
+    from circuitqp.errors import NotPositiveDefiniteError
+    qp.check_semidefinite()
+    raise NotPositiveDefiniteError(f"{exc}; H is positive semidefinite, so `circuitqp solve {problem} --rounds K` "
+                                   f"solves this QP exactly (proximal rounds on H + rho I)",
+                                   min_eigenvalue=exc.min_eigenvalue) from None
 
 
 COMMAND = Solve()

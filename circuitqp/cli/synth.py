@@ -41,7 +41,12 @@ class Synth(Command):
         tran = None if args.tran is None else {"step": args.tran[0], "stop": args.tran[1]}
         if args.realization == "opamp":
             return self._board(args, design, tran)
-        design.netlist.write(args.output, tran=tran)        # deck + readout map, all-or-nothing
+        from circuitqp.fileio import atomic_write_many
+        from circuitqp.netlist.ir import WRITERS, readout_path
+        files = {args.output: WRITERS["spice"](design.netlist, tran=tran)}
+        if design.netlist.readout is not None:
+            files[readout_path(args.output)] = _readout_json(design.netlist, design.qp)
+        atomic_write_many(files)                             # deck + readout map, all-or-nothing
         print(design.summary_line())
         return 0
 
@@ -58,7 +63,7 @@ class Synth(Command):
                           opamp_subckt=args.opamp_subckt)
         files = {args.output: text}
         if nl.readout is not None:
-            files[readout_path(args.output)] = json.dumps(nl.readout.to_json(), indent=1) + "\n"
+            files[readout_path(args.output)] = _readout_json(nl, design.qp)
         atomic_write_many(files)
         print(design.summary_line())
         real = nl.meta["realization"]
@@ -66,6 +71,14 @@ class Synth(Command):
               f"{sum(1 for c in text.splitlines() if c[:1] in 'Xx')} op-amp instances, "
               + ("nominal parts" if args.board_seed is None else f"board seed {args.board_seed}"))
         return 0
+
+
+def _readout_json(nl, qp) -> str:
+    """The readout map's JSON plus ``"problem"``: the QP the deck answers (circuitqp keys, sparse triplets;
+    :func:`circuitqp.io.json_io.problem_from_json` reads it), so an answer read from a simulation of the deck can
+    be certified against its problem."""
+    from circuitqp.io.json_io import problem_to_json
+    return nl.readout_json({"problem": problem_to_json(qp)})
 
 
 COMMAND = Synth()

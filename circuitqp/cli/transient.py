@@ -6,10 +6,15 @@ problem file (.json, .mat, .qps, .mps), which is synthesized, realized (``--real
 from rest with its row inputs switched on at t = 0 (a DAC update). ngspice runs in the killable worker process
 (``--timeout``).
 
+A SPICE deck's waveforms are checked against the other engine (``--check``: native <-> ngspice on the same grid,
+every net within 1 mV + 0.1 % of its swing; "unchecked" with the reason when the other engine cannot run), and a
+deck written by ``circuitqp synth`` (its readout map stores the problem) gets the KKT certificate of its final x.
+
 Exit codes: 0 stable, 3 unstable (``"stable": false`` with the modes), 2 bad input (incl. floating node, source
-loop, no DC path), 4 the final value of a QP run failed its certificate, 1 internal failure. ``--json`` prints
-{"engine", "time", "nodes", "stable", "settling_time", "modes", "message"} (+ "x" and "certificate" for a QP);
-a settling time is never printed for waveforms that did not settle.
+loop, no DC path), 4 the final value failed its certificate or the waveforms disagree with the other engine, 1
+internal failure. ``--json`` prints {"engine", "time", "nodes", "stable", "settling_time", "modes", "message",
+"check"} (+ "x" and "certificate" for a QP or a synthesized deck); a settling time is never printed for waveforms
+that did not settle.
 """
 from __future__ import annotations
 
@@ -53,6 +58,10 @@ class Transient(Command):
         p.add_argument("--max-points", type=O.number(2, integer=True), default=None,
                        help="decimate the JSON waveforms to this many points (>= 2)")
         p.add_argument("--plot", default=None, help="write a waveform plot (PNG file)")
+        p.add_argument("--check", choices=["auto", "other", "none"], default="auto",
+                       help="check the waveforms against the other engine (native <-> ngspice, every net within 1 mV "
+                            "+ 0.1 %% of its swing; exit 4 when they disagree): auto = for a SPICE deck (a QP "
+                            "input's answer is checked by its KKT certificate), other = always, none = never")
 
     def check(self, args):
         from circuitqp.devices.opamp import PARTS
@@ -76,9 +85,15 @@ class Transient(Command):
             design = synthesize(load_problem(args.input))
             nl, step, stop = step_circuit(design, realization=args.realization or "opamp", **kw)
         else:
-            from circuitqp.netlist.spice_reader import read_spice
-            nl, step, stop = prepare_netlist(read_spice(args.input), realization=args.realization,
-                                             where=args.input, **kw)
+            from circuitqp.netlist.spice_reader import expand_repeats, read_spice
+            deck = read_spice(args.input)
+            if args.stop is not None and any("pwl" in (c.meta or {}) for c in deck.components):
+                expand_repeats(deck, args.stop)       # repeating PWL sources cover the run asked for
+            nl, step, stop = prepare_netlist(deck, realization=args.realization, where=args.input, **kw)
+            until = nl.meta.get("wave_until")
+            if until is not None and stop > until:
+                raise InputError(f"{args.input}: a repeating PWL source is defined up to {until:g} s, the run "
+                                 f"asks for {stop:g} s")
         res = simulate(nl, step, stop, args.engine, args.method, args.timeout)
         x = cert = None
         if nl.readout is not None and res.stable:
@@ -88,15 +103,27 @@ class Transient(Command):
                 if design is not None:
                     from circuitqp.reference import solve_reference
                     x, cert = certified_transient(design, res, nl, solve_reference(design.qp).x)
+                else:
+                    from circuitqp.netlist.ir import readout_path
+                    ro = readout_path(args.input)
+                    if os.path.exists(ro):        # a deck written by synth: its readout map stores the problem
+                        from circuitqp.cli._answer import certified_deck_answer
+                        _, cert = certified_deck_answer(ro, res.final())
+        check = None
+        if args.check == "other" or (args.check == "auto" and design is None):
+            if res.stable is not False:
+                from circuitqp.simulate import cross_check
+                check = cross_check(nl, res, step, float(res.time[-1]), timeout=args.timeout, method=args.method)
         if args.plot:
             from circuitqp.fileio import atomic_write_many
             from circuitqp.simulate import waveform_png
             atomic_write_many({args.plot: waveform_png(res, nl)})
         if args.json:
             out = res.to_json(args.max_points)
-            if design is not None:
+            if design is not None or cert is not None:
                 out["x"] = None if x is None else x.tolist()
                 out["certificate"] = certificate_json(cert)
+            out["check"] = check
             print(json.dumps(out))
         else:
             st = "stable" if res.stable else ("UNSTABLE" if res.stable is False else "stability unknown")
@@ -107,9 +134,17 @@ class Transient(Command):
                     print("final x = " + np.array2string(x, precision=6))
                 else:
                     print("final x: not reached (the circuit does not settle)")
+                if cert is not None:
+                    print("KKT certificate: " + ("ok" if cert.ok else "FAILED"))
+            if check is not None:
+                print(f"checked with {check['checked_with']}: {check['reason']}")
         if res.stable is False:
             return 3
         enforce(cert)
+        if check is not None and check["ok"] is False:
+            from circuitqp.errors import CertificateError
+            raise CertificateError(f"the {res.engine} waveforms disagree with {check['checked_with']}: "
+                                   f"{check['reason']}")
         return 0
 
 

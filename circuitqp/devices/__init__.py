@@ -12,8 +12,8 @@ from circuitqp.devices.base import Device, JacobianStamper, SetupContext, Stampe
 import math
 
 from circuitqp.devices.diode import IdealDiode, ShockleyDiode, diode_params, has_dynamics
-from circuitqp.devices.linear import (VCCS, VCVS, Capacitor, CurrentSource, Inductor, MutualInductance,  # noqa: F401
-                                      Resistor, VoltageSource)
+from circuitqp.devices.linear import (CCCS, CCVS, VCCS, VCVS, Capacitor, CurrentSource, Inductor,  # noqa: F401
+                                      MutualInductance, Resistor, VoltageSource)
 from circuitqp.netlist.ir import KIND
 from circuitqp.netlist.waveforms import from_wave
 from circuitqp.errors import NetlistError
@@ -66,6 +66,8 @@ FACTORIES = {
     "vcvs": lambda c, *_: VCVS(c.name, c.nodes, c.value),
     "diode": _diode,
     "mutual": _mutual,
+    "cccs": lambda c, *_: CCCS(c.name, c.nodes, c.value, (c.meta or {}).get("refs", ("",))[0]),
+    "ccvs": lambda c, *_: CCVS(c.name, c.nodes, c.value, (c.meta or {}).get("refs", ("",))[0]),
 }
 
 

@@ -53,6 +53,16 @@ class SetupContext:
         except KeyError:
             raise NetlistError(f"{who + ': ' if who else ''}no element named {name!r}") from None
 
+    def branch_of(self, name: str, who: str = "") -> int:
+        """Index of the branch-current unknown of the element ``name`` (a current-controlled source's controller:
+        V, L, E, H); NetlistError naming ``who`` when the element is missing or carries no branch current."""
+        d = self.device(name, who)
+        j = d.find_branch() if d.branch_kind not in (None, "switch") else None
+        if j is None:
+            raise NetlistError(f"{who + ': ' if who else ''}{name} carries no branch current (a current-controlled "
+                               "source needs a voltage source, inductor or E/H source as its controller)")
+        return j
+
     def node(self, net: str) -> int:
         """Index of an external net (ground "0" -> -1)."""
         if net == "0":

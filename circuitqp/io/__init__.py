@@ -1,6 +1,8 @@
 """Problem-file loaders: :func:`load_problem` picks the reader from the file suffix (case-insensitive).
 
-``.json`` -> :func:`load_json`, ``.mat`` (Maros–Meszaros) -> :func:`load_mat`, ``.qps``/``.mps`` -> :func:`load_qps`.
+``.json`` -> :func:`load_json` (circuitqp, OSQP or qpsolvers keys), ``.mat`` (Maros–Meszaros / OSQP or quadprog
+fields) -> :func:`load_mat`, ``.qps``/``.mps`` (free or fixed format) -> :func:`load_qps`. What strangers' files
+each reader takes and refuses: docs/netlists.md, "Problem files"; the corpus tests/data/problems/.
 Writers: :func:`save_json`, :func:`write_qps`.
 """
 from __future__ import annotations
@@ -22,7 +24,7 @@ __all__ = ["load_problem", "load_json", "save_json", "load_mat", "load_qps", "wr
 
 def load_problem(path, **kw) -> QP:
     """Load a problem file into a :class:`QP`, choosing the reader by suffix (``.json``, ``.mat``, ``.qps``,
-    ``.mps``; any case). ``kw`` go to the reader (``name=``; ``fmt="free"|"fixed"`` for QPS/MPS).
+    ``.mps``; any case). ``kw`` go to the reader (``name=``; ``fmt="auto"|"free"|"fixed"`` for QPS/MPS).
 
     Raises ProblemFileError for an unknown suffix or a missing file, and the reader's errors otherwise."""
     p = os.fspath(path)

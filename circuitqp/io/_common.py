@@ -18,7 +18,8 @@ def check_file(path) -> str:
 
 
 def read_text(path) -> str:
-    """Whole file as text (UTF-8); ProblemFileError when missing, unreadable or not text."""
+    """Whole file as text (UTF-8, a leading byte-order mark dropped); ProblemFileError when missing, unreadable or
+    not text."""
     p = check_file(path)
     try:
         with open(p, "rb") as fh:
@@ -26,7 +27,7 @@ def read_text(path) -> str:
     except OSError as exc:
         raise ProblemFileError(f"{p}: cannot read ({exc.strerror})") from None
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8-sig")     # a leading UTF-8 byte-order mark (Windows editors) is dropped
     except UnicodeDecodeError as exc:
         raise ProblemFileError(f"{p}: not a UTF-8 text file (bad byte at offset {exc.start})") from None
 

@@ -28,7 +28,11 @@ class NonNumeric:
         self.kind = kind
 
 
-def _pack(v):
+class MatStruct(dict):
+    """A MAT struct variable (1 x 1): {field: ndarray | csc_matrix | NonNumeric}; nested structs are NonNumeric."""
+
+
+def _pack(v, depth: int = 0):
     import numpy as np
     import scipy.sparse as sp
     if sp.issparse(v):
@@ -37,6 +41,9 @@ def _pack(v):
     a = np.asarray(v)
     if a.dtype.kind in "biufc":
         return ("dense", a)
+    if a.dtype.names and a.size == 1 and depth == 0:
+        rec = a.reshape(-1)[0]
+        return ("struct", {str(k): _pack(rec[k], depth + 1) for k in a.dtype.names})
     return ("other", a.dtype.kind)
 
 
@@ -52,6 +59,8 @@ def _unpack(t):
         return m
     if t[0] == "dense":
         return np.asarray(t[1])
+    if t[0] == "struct":
+        return MatStruct({str(k): _unpack(v) for k, v in t[1].items()})
     return NonNumeric(t[1])
 
 

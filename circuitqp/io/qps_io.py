@@ -18,8 +18,12 @@ ENDATA. Header lines start in column 1, data lines are indented; ``*`` starts a 
 * RHS, RANGES, BOUNDS values with ``|v| >= 1e20`` are infinite (also ``Inf``/``Infinity``). Only the first
   named RHS, RANGES and BOUNDS set is used (lines without a set name always count). Duplicate entries are
   errors. Integer MARKER blocks are rejected.
-* ``fmt="free"`` (default) splits lines on whitespace, which also reads fixed-format files whose names have no
-  spaces; ``fmt="fixed"`` cuts the fields at columns 2-3, 5-12, 15-22, 25-36, 40-47, 50-61 (names may hold spaces).
+* ``fmt="free"`` splits lines on whitespace, which also reads fixed-format files whose names have no spaces;
+  ``fmt="fixed"`` cuts the fields at columns 2-3, 5-12, 15-22, 25-36, 40-47, 50-61 (names may hold spaces);
+  ``fmt="auto"`` (default) reads free format and falls back to the fixed columns when that fails.
+* Comment lines start with ``*`` (after optional blanks); a field after the first starting with ``$`` ends the
+  line (the MPS inline comment) unless it is a declared row or column name. Line ends LF, CRLF or CR; tabs
+  separate fields in free format; a leading UTF-8 byte-order mark is dropped.
 
 The QP's name is the NAME record (else the file stem), kept as :func:`circuitqp.names.safe_text` (user text
 never reaches a netlist or report unfiltered). Errors are ProblemFileError (NonFiniteError for NaN entries) with
@@ -33,7 +37,7 @@ import os
 import numpy as np
 import scipy.sparse as sp
 
-from circuitqp.errors import BoundsError, NonFiniteError, ProblemFileError
+from circuitqp.errors import BoundsError, InputError, NonFiniteError, ProblemFileError
 from circuitqp.io._common import build_qp, read_text, stem
 from circuitqp.qp import QP
 
@@ -51,7 +55,7 @@ _BOUND_TYPES = ("UP", "LO", "FX", "FR", "MI", "PL")
 class _Parser:
     def __init__(self, path: str, fmt: str):
         if fmt not in ("free", "fixed"):
-            raise ProblemFileError(f"{path}: fmt must be 'free' or 'fixed', got {fmt!r}")
+            raise ProblemFileError(f"{path}: fmt must be 'free', 'fixed' or 'auto', got {fmt!r}")
         self.path, self.fmt = path, fmt
         self.line = 0
         self.title = None
@@ -98,8 +102,14 @@ class _Parser:
 
     def tokens(self, raw: str) -> list:
         if self.fmt == "free":
-            return raw.split()
-        return [t for t in (raw[a:b].strip() for a, b in _FIXED) if t]
+            toks = raw.split()
+        else:
+            toks = [t for t in (raw[a:b].strip() for a, b in _FIXED) if t]
+        for k in range(1, len(toks)):
+            # MPS: a field after the first starting with '$' begins a comment, unless it is a declared name
+            if toks[k].startswith("$") and toks[k] not in self.rows and toks[k] not in self.cols:
+                return toks[:k]
+        return toks
 
     def col(self, name: str) -> int:
         j = self.cols.get(name)
@@ -278,7 +288,7 @@ class _Parser:
         ended = False
         objsense_pending = False
         for self.line, raw in enumerate(text.splitlines(), start=1):
-            if not raw.strip() or raw.startswith("*"):
+            if not raw.strip() or raw.lstrip().startswith("*"):
                 continue
             if not raw[0].isspace():
                 toks = raw.split()
@@ -441,13 +451,32 @@ class _Parser:
                                                               np.concatenate([jj, ii[off]]))), shape=(n, n))
 
 
-def load_qps(path, name: str | None = None, fmt: str = "free") -> QP:
+def load_qps(path, name: str | None = None, fmt: str = "auto") -> QP:
     """Read a QPS/MPS file (see module docstring) into a :class:`QP`; ``name`` defaults to the NAME record,
-    then the file stem. ``fmt``: ``"free"`` or ``"fixed"``."""
+    then the file stem. ``fmt``: ``"free"``, ``"fixed"`` or ``"auto"`` (default: free format, and when that fails
+    with a ProblemFileError the fixed columns, whose names may hold spaces; the free format's error is raised
+    when both fail; ``meta["mps_format"]`` says which was read)."""
     text = read_text(path)
+    if fmt == "auto":
+        try:
+            qp = _parse(path, text, name, "free")
+        except ProblemFileError as free_exc:
+            if type(free_exc) is not ProblemFileError:
+                raise                   # NonFiniteError etc.: the fields were read, the data is bad
+            try:
+                qp = _parse(path, text, name, "fixed")
+            except InputError:
+                raise free_exc from None
+        return qp
+    return _parse(path, text, name, fmt)
+
+
+def _parse(path, text: str, name, fmt: str) -> QP:
     pr = _Parser(os.fspath(path), fmt)
     pr.parse(text)
-    return pr.assemble(name)
+    qp = pr.assemble(name)
+    qp.meta["mps_format"] = fmt
+    return qp
 
 
 def _val(v: float) -> str:

@@ -9,7 +9,9 @@ Conventions
   siemens, nodes ``(n+, n-, nc+, nc-)``: current ``value*(V(nc+)-V(nc-))`` flows from n+ through the element to n-),
   ``E`` (VCVS, gain), ``D`` (diode, ``model`` names a ``.model`` of type D), ``X`` (subcircuit instance),
   ``K`` (mutual inductance: no nodes, ``value`` the coupling k with |k| <= 1, ``meta["refs"]`` the names of the
-  two coupled L elements).
+  two coupled L elements), ``F`` (CCCS, current gain: ``value*I(ctrl)`` from n+ through the element to n-) and
+  ``H`` (CCVS, ohm: ``V(n+) - V(n-) = value*I(ctrl)``), ``meta["refs"] = (ctrl,)`` naming the V/L/E/H element
+  whose branch current controls them.
   A negative resistor of conductance -g between a and b is the self-controlled VCCS ``G a b a b -g``.
 * ``role`` tags the component's purpose in a QP array (``star``, ``negres``, ``rowsrc``, ``diode``, ``cancel``,
   ``ground``, ...) and ``meta`` holds indices (row, variable) for tools such as the BOM writer.
@@ -84,6 +86,9 @@ KIND = {k.letter: k for k in (
              "conductance"),
     KindSpec("X", None, "none", "", "model", "instance", None, None, False, None, model="raw"),
     KindSpec("K", (), "coupling", "", "coupling", "coupling", "mutual", None, False, None, refs=2),
+    KindSpec("F", _TWO, "number", "", "ccsource", "ccsource", "cccs", ("CCCS", "current_gain"), False, None, refs=1),
+    KindSpec("H", _TWO, "number", "ohm", "ccsource", "ccsource", "ccvs", ("CCVS", "transresistance"), True, None,
+             refs=1),
 )}
 KINDS = set(KIND)
 NODE_COUNT = {k: s.n_pins for k, s in KIND.items() if s.pins is not None}   # kept for callers: kind -> pin count
@@ -410,8 +415,24 @@ class Netlist:
         text = WRITERS["spice"](self, tran=tran)
         files = {path: text}
         if self.readout is not None:
-            files[readout_path(path)] = json.dumps(self.readout.to_json(), indent=1) + "\n"
+            files[readout_path(path)] = self.readout_json()
         atomic_write_many(files)
+
+    def readout_json(self, extra: dict | None = None) -> str:
+        """JSON text of ``NAME.readout.json``: the readout map, plus ``"diode_trim"`` ({V card: dV (V)}, the
+        drops the SPICE writer adds to row sources for ngspice's Shockley diodes; the reader subtracts them again so
+        the read IR is the synthesized one), ``"realization"`` (its type, e.g. "opamp") and the entries of ``extra``
+        (e.g. ``"problem"``)."""
+        d = self.readout.to_json()
+        trim = {k: float(v) for k, v in (self.meta.get("diode_trim") or {}).items()
+                if k in self and self[k].spec.card == "source" and self[k].wave is None}
+        if trim:
+            d["diode_trim"] = trim
+        real = (self.meta.get("realization") or {})
+        if isinstance(real, dict) and real.get("type"):
+            d["realization"] = str(real["type"])          # selects the certificate tolerance of a read-back deck
+        d.update(extra or {})
+        return json.dumps(d, indent=1) + "\n"
 
 
 # deck writers by format name: {"spice": write_spice(netlist, tran=None) -> str}. circuitqp/netlist/__init__.py

@@ -24,7 +24,9 @@ def to_pyspice(nl: Netlist):
         else:
             arg = (comp.value or 0.0) if spec.card == "source" else comp.value
         args = (comp.name[1:], *comp.nodes)
-        if keyword is None:
+        if spec.card == "ccsource":                   # F/H: the controlling element's name, then the gain
+            getattr(c, method)(*args, comp.meta["refs"][0], **{keyword: arg})
+        elif keyword is None:
             getattr(c, method)(*args, arg)
         else:
             getattr(c, method)(*args, **{keyword: arg})

@@ -72,8 +72,14 @@ def _coupling_card(c: Component, nodes: str) -> str:
     return f"{c.name} {' '.join(c.meta['refs'])} {fmt(c.value)}"
 
 
+def _ccsource_card(c: Component, nodes: str) -> str:
+    """``Fname n+ n- Vctrl gain`` / ``Hname n+ n- Vctrl ohm`` (the controller is ``meta["refs"][0]``)."""
+    return f"{c.name} {nodes} {c.meta['refs'][0]} {fmt(c.value)}"
+
+
 # the writer fragment named by each kind's KindSpec.card (circuitqp.netlist.ir.KIND)
-CARDS = {"value": _value_card, "source": _source_card, "model": _model_card, "coupling": _coupling_card}
+CARDS = {"value": _value_card, "source": _source_card, "model": _model_card, "coupling": _coupling_card,
+         "ccsource": _ccsource_card}
 
 
 def component_card(c: Component) -> str:

@@ -1,23 +1,29 @@
 """SPICE text reader into the netlist IR: what ``circuitqp.netlist.spice.write_spice`` emits plus standard decks.
 
-Elements: R, C, L, K (``K1 L1 L2 k``, mutual inductance, |k| <= 1; the inductors must be in the deck), V, I (DC
+Elements: R, C, L, K (``K1 L1 L2 k``, mutual inductance, |k| <= 1; the inductors must be in the deck), F and H
+(``F1 n+ n- Vsense gain``, ``H1 n+ n- Vsense ohm``: current-controlled sources; the controller is a V, L, E or H
+element of the deck, named as on its card, the subcircuit prefix applied), V, I (DC
 value and PULSE/PWL/SIN/EXP/SFFM/AM waveforms), D (with ``.model NAME D(...)``; every parameter, e.g.
 ``IS N RS CJO VJ M FC TT BV IBV``, is kept in the model dict and validated by the native diode model), E and G
 (linear controlled sources), X (instances of ``.subckt`` definitions with ``params:`` defaults and instance overrides, flattened
-with ``<instance>_`` prefixes on internal nets and element names; ``.global`` nets are not prefixed).
+with ``<instance>_`` prefixes on internal nets and element names; ``.global`` nets are not prefixed; definitions
+nested inside a definition are local to it; ``.ends NAME`` must close NAME).
 
 * ``R a b -1k``: a negative resistor is read as the negative conductance it is, the IR's ``G a b a b -1e-3``
   named ``G<Rname>`` (``meta["spice_name"]`` keeps the card's name). ``R=0`` is refused.
 * ``IC=v`` on C (V) and L (A) goes to ``Component.meta["ic"]``; ``M=`` (parallel multiplier) and ``SCALE=``
   are applied to the value; ``TC1/TC2`` are accepted at the nominal temperature (``TEMP``/``DTEMP`` refused).
+* PWL sources take ``r=`` (repeat from that corner) and ``td=`` (delay) after the list; the corners are expanded up
+  to the deck's ``.tran`` stop (:func:`expand_repeats` for a longer run).
 * Control cards: ``.tran step stop [tstart [tmax]] [uic]`` -> ``{"type": "tran", "step", "stop", "start",
   "uic"[, "tmax"]}``; ``.op``; ``.options`` -> ``Netlist.options``; ``.ic V(n)=v`` -> ``Netlist.meta["ic"]``;
   ``.nodeset`` -> ``meta["nodeset"]``; ``.param`` (expressions), ``.func``, ``{expr}`` and ``'expr'`` values
   (evaluated safely by :mod:`circuitqp.netlist.spice_expr`, never ``eval``); ``.include``/``.inc`` and
-  ``.lib FILE SECTION`` relative to the including file (nested at most 10 deep; only regular files);
+  ``.lib FILE SECTION`` relative to the including file (PSpice's ``.lib FILE``: the whole file; a quoted name may
+  hold spaces; nested at most 10 deep; only regular files, opened without blocking; UTF-8 or UTF-16 with a BOM);
   ``.temp 27`` (nominal only); ``.end``. ``tran``/``op`` lines inside ``.control`` ... ``.endc`` become analyses
   (the other control commands are ignored — nothing is ever executed). ``.print .plot .probe .save .meas
-  .width .title`` are ignored.
+  .width .title .backanno .four`` are ignored.
 * The first line is the title (SPICE convention; kept as :func:`circuitqp.names.safe_text`). Comments: lines
   starting with ``*``, and text after ``;`` or `` $ ``. Continuation lines start with ``+``. Numbers take SPICE
   suffixes (T G MEG K M U N P F MIL, case-insensitive, trailing unit letters ignored: ``10uF``, ``4.7kohm``).
@@ -39,7 +45,9 @@ from circuitqp.netlist.spice_expr import Evaluator
 from circuitqp.units import _NUM, parse_number  # noqa: F401  (parse_number: the one SPICE number rule)
 
 _SAFE = re.compile(r"^[A-Za-z0-9_]+$")
-_IGNORED = {".print", ".plot", ".probe", ".save", ".meas", ".measure", ".width", ".title"}
+_DOLLAR = re.compile(r"[ \t]\$")
+_IGNORED = {".print", ".plot", ".probe", ".save", ".meas", ".measure", ".width", ".title", ".backanno", ".four",
+            ".fourier"}
 _EXPR = re.compile(r"\{([^{}]*)\}|'([^']*)'")
 MAX_INCLUDE_DEPTH = 10
 MAX_INCLUDE_BYTES = 50_000_000
@@ -61,42 +69,96 @@ class _Line:
 
 def _logical_lines(text: str, src: str, title: bool) -> list:
     """Logical lines (comments stripped, continuations joined); with ``title`` the first line is the title."""
-    out = []
+    out, pieces = [], []
     for k, raw in enumerate(text.splitlines(), start=1):
         if title and k == 1:
             out.append(_Line(src, k, "__TITLE__ " + raw))
+            pieces = [out[-1].text]
             continue
         s = raw.strip()
         if not s or s.startswith("*"):
             continue
-        for mark in (";", " $ ", "\t$ "):
-            pos = s.find(mark)
-            if pos >= 0:
-                s = s[:pos].rstrip()
+        if not s.isascii():
+            s = _OHM.sub("", _MICRO.sub("u", s))
+        pos = s.find(";")
+        if pos >= 0:
+            s = s[:pos].rstrip()
+        m = _DOLLAR.search(s)          # '$' after white space starts a comment (ngspice, HSPICE)
+        if m:
+            s = s[:m.start()].rstrip()
         if not s:
             continue
         if s.startswith("+"):
             if not out or out[-1].text.startswith("__TITLE__"):
                 raise NetlistError(f"{src}:{k}: continuation '+' without a preceding card")
-            out[-1].text = out[-1].text + " " + s[1:].strip()
+            pieces.append(s[1:].strip())     # joined once the card ends: linear in the card's length
             continue
+        if len(pieces) > 1:
+            out[-1].text = " ".join(pieces)
         out.append(_Line(src, k, s))
+        pieces = [s]
         if len(out) > MAX_LINES:
             raise NetlistError(f"{src}:{k}: more than {MAX_LINES} lines")
+    if len(pieces) > 1:
+        out[-1].text = " ".join(pieces)
     return out
 
 
 def _read_file(path: str, where: str) -> str:
+    """Text of a regular file. Opened without blocking (a FIFO or a device never blocks the reader) and checked on
+    the open descriptor (no swap between the check and the read); at most MAX_INCLUDE_BYTES are read."""
+    import stat
     if not os.path.isfile(path):
         raise NetlistError(f"{where}: {path!r} is not a readable regular file")
-    size = os.path.getsize(path)
-    if size > MAX_INCLUDE_BYTES:
-        raise NetlistError(f"{where}: {path!r} is larger than {MAX_INCLUDE_BYTES} bytes")
     try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            return fh.read()
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as exc:
         raise NetlistError(f"{where}: cannot read {path!r} ({exc.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise NetlistError(f"{where}: {path!r} is not a readable regular file")
+        if st.st_size > MAX_INCLUDE_BYTES:
+            raise NetlistError(f"{where}: {path!r} is larger than {MAX_INCLUDE_BYTES} bytes")
+        chunks, total = [], 0
+        while True:
+            b = os.read(fd, 1 << 20)
+            if not b:
+                break
+            total += len(b)
+            if total > MAX_INCLUDE_BYTES:
+                raise NetlistError(f"{where}: {path!r} is larger than {MAX_INCLUDE_BYTES} bytes")
+            chunks.append(b)
+    except OSError as exc:
+        raise NetlistError(f"{where}: cannot read {path!r} ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    return _decode(b"".join(chunks))
+
+
+def _decode(data: bytes) -> str:
+    """Deck bytes as text: UTF-16 with a byte-order mark (LTspice on Windows writes it), else UTF-8 (a BOM dropped;
+    undecodable bytes replaced)."""
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        return data.decode("utf-16", errors="replace")
+    if data[:3] == b"\xef\xbb\xbf":
+        data = data[3:]
+    return data.decode("utf-8", errors="replace")
+
+
+# LTspice's micro sign and ohm sign after a number: "1µ" is 1e-6 there (ngspice and circuitqp's number rule refuse the
+# sign), "10kΩ" is 10k
+_MICRO = re.compile(r"(?<=[0-9.])[\u00b5\u03bc]")
+_OHM = re.compile(r"(?<=[0-9A-Za-z.])[\u03a9\u2126]")
+
+
+def _include_args(line: _Line) -> list:
+    """``.include FILE`` / ``.lib FILE SECTION`` arguments; a quoted file name may hold spaces."""
+    rest = line.text.split(None, 1)[1] if len(line.text.split(None, 1)) > 1 else ""
+    m = re.match(r"""^(["'])(.*?)\1\s*(.*)$""", rest)
+    if m:
+        return [line.text.split()[0], m.group(2)] + m.group(3).split()
+    return line.text.split()
 
 
 def _include_target(line: _Line, toks: list, base: str) -> str:
@@ -141,6 +203,8 @@ def _expand(lines: list, base: str, depth: int, chain: tuple) -> list:
             if low == ".endl":
                 skipping = None
             continue
+        if low in (".include", ".inc", ".lib"):
+            toks = _include_args(line)
         if low in (".include", ".inc", ".lib") and not (low == ".lib" and len(toks) == 2 and
                                                            not os.path.splitext(toks[1])[1] and
                                                            not os.path.exists(os.path.join(base, toks[1]))):
@@ -151,9 +215,7 @@ def _expand(lines: list, base: str, depth: int, chain: tuple) -> list:
             if key in chain:
                 raise NetlistError(f"{line.where}: {low} {toks[1]} includes itself")
             inner = _logical_lines(_read_file(path, line.where), path, title=False)
-            if low == ".lib":
-                if len(toks) < 3:
-                    raise NetlistError(f"{line.where}: .lib needs a file name and a section name")
+            if low == ".lib" and len(toks) > 2:        # .lib FILE SECTION; PSpice's .lib FILE is the whole file
                 inner = _lib_section(inner, toks[2].lower(), line, path)
             out.extend(_expand(inner, os.path.dirname(path), depth + 1, chain + (key,)))
             continue
@@ -177,7 +239,7 @@ def _tokens(s: str) -> list:
 
 class _Names:
     def __init__(self):
-        self.map, self.orig, self.used = {}, {}, set()
+        self.map, self.orig, self.used, self.next = {}, {}, set(), {}
 
     def net(self, raw: str) -> str:
         key = raw.lower()
@@ -186,10 +248,12 @@ class _Names:
         if key in self.map:
             return self.map[key]
         safe = key if _SAFE.match(key) else re.sub(r"[^a-z0-9_]", "_", key) or "n"
-        base, k = safe, 1
+        base = safe
+        k = self.next.get(base, 1)       # the next free suffix of this base: linear in the colliding names
         while safe in self.used and self.map.get(key) != safe:
             safe = f"{base}_{k}"
             k += 1
+        self.next[base] = k
         self.map[key] = safe
         self.used.add(safe)
         if safe != key:
@@ -203,6 +267,8 @@ class _Ctx:
     def __init__(self, nl, names, subckts, evaluator, globals_):
         self.nl, self.names, self.subckts, self.ev, self.globals = nl, names, subckts, evaluator, globals_
         self.couplings = []     # (K component, file:line), checked after the last card
+        self.controlled = []    # (F/H component, file:line), checked after the last card
+        self.scope = (subckts,)  # where an X card's subcircuit name is looked up (innermost definitions first)
 
 
 def _substitute(s: str, ev: Evaluator, where: str) -> str:
@@ -280,6 +346,7 @@ def _source(toks: list, where: str, ev: Evaluator):
     """DC value and wave tuple of a V/I card's value tokens."""
     from circuitqp.netlist.waveforms import from_wave
     dc, wave = None, None
+    repeat = {}
     i = 0
     while i < len(toks):
         t = toks[i].upper()
@@ -326,6 +393,15 @@ def _source(toks: list, where: str, ev: Evaluator):
             except NetlistError as exc:
                 raise NetlistError(f"{where}: {exc}") from None
             i = j
+        elif (toks[i].lower() in ("r", "td") and i + 2 < len(toks) + 1 and i + 1 < len(toks)
+              and toks[i + 1] == "=" and wave is not None and wave[0] == "PWL"):
+            if i + 2 >= len(toks):
+                raise NetlistError(f"{where}: PWL {toks[i]}= has no value")
+            key = toks[i].lower()
+            if key in repeat:
+                raise NetlistError(f"{where}: PWL {key}= given twice")
+            repeat[key] = _value(toks[i + 2], ev, where)
+            i += 3
         else:
             if _NUM.match(toks[i]) is None and toks[i].lower() not in ev.params:
                 raise NetlistError(f"{where}: unexpected token {toks[i]!r}")
@@ -340,7 +416,57 @@ def _source(toks: list, where: str, ev: Evaluator):
             dc = 0.0
         else:          # PULSE v1, SIN vo, EXP v1, SFFM vo: the value at t = 0
             dc = wave[1] + 0.0
+    if repeat:
+        pts = wave[1]
+        td = repeat.get("td", 0.0)
+        if not math.isfinite(td) or td < 0:
+            raise NetlistError(f"{where}: PWL td={td:g} must be a finite delay >= 0 s")
+        if "r" in repeat:
+            r = repeat["r"]
+            if not any(t == r for t, _ in pts) or r >= pts[-1][0]:
+                raise NetlistError(f"{where}: PWL r={r:g} must be one of the time points before the last "
+                                   f"({pts[-1][0]:g} s)")
+        wave = ("PWL", pts, repeat)
     return dc, wave
+
+
+MAX_PWL_POINTS = 2_000_000
+
+
+def pwl_points(points: list, r: float | None, td: float, until: float, where: str = "PWL") -> list:
+    """The corners of ``PWL(points) [r=r] [td=td]`` over [0, ``until``] s (SPICE: the whole list delayed by td;
+    with r, the part from time r to the last point repeats, period t_last - r; a jump where the repeated part's
+    first value differs from the last). NetlistError when that needs more than MAX_PWL_POINTS corners."""
+    pts = [(t + td, v) for t, v in points]
+    if r is None:
+        return pts
+    k0 = next(k for k, (t, _) in enumerate(points) if t == r)
+    seg = points[k0:]
+    period = points[-1][0] - r
+    reps = math.ceil(max(until - td - points[-1][0], 0.0) / period) + 1
+    if reps * len(seg) > MAX_PWL_POINTS:
+        raise NetlistError(f"{where}: PWL r={r:g} repeats {reps} times up to {until:g} s, more than "
+                           f"{MAX_PWL_POINTS} corners")
+    for n in range(1, reps + 1):
+        start = r + n * period + td
+        for j, (t, v) in enumerate(seg):
+            if j == 0 and v == pts[-1][1]:
+                continue          # the repeated part starts where the previous one ended
+            # the times never decrease, also where two roundings of the same instant meet
+            pts.append((max(start + (t - r), pts[-1][0]), v))
+    return pts
+
+
+def expand_repeats(nl: Netlist, until: float) -> None:
+    """(Re)build every repeating/delayed PWL source of ``nl`` (``Component.meta["pwl"]``, set by the reader) over
+    [0, ``until``] s; ``Netlist.meta["wave_until"]`` records the horizon (a later, longer run must call this
+    again: circuitqp transient does for ``--stop``)."""
+    for c in nl.components:
+        rep = (c.meta or {}).get("pwl")
+        if rep is not None:
+            c.wave = ("PWL", pwl_points(rep["points"], rep.get("r"), rep.get("td", 0.0), until,
+                                        rep.get("where", c.name)))
+    nl.meta["wave_until"] = float(until)
 
 
 # ============================================================================================ reader
@@ -384,24 +510,7 @@ def read_spice(text_or_path: str, readout: bool = True, base_dir: str | None = N
         elif first == ".endc":
             raise NetlistError(f"{line.where}: .endc without .control")
         elif first == ".subckt":
-            toks = s.split()
-            if len(toks) < 2:
-                raise NetlistError(f"{line.where}: .subckt needs a name")
-            sname = toks[1].lower()
-            head, _, ptext = _split_params(s)
-            pins = [t.lower() for t in head.split()[1:]]
-            inner = []
-            k += 1
-            while k < len(lines) and lines[k].text.lower().split()[0] != ".ends":
-                if lines[k].text.lower().split()[0] == ".subckt":
-                    raise NetlistError(f"{lines[k].where}: nested .subckt definitions are not supported")
-                inner.append(lines[k])
-                k += 1
-            if k >= len(lines):
-                raise NetlistError(f"{line.where}: .subckt {sname} without .ends")
-            if sname in ctx.subckts:
-                raise NetlistError(f"{line.where}: .subckt {sname} defined twice")
-            ctx.subckts[sname] = (pins, inner, line, _assignments(ptext, line.where))
+            k = _collect_subckt(lines, k, ctx.subckts, (ctx.subckts,))
         elif first == ".ends":
             raise NetlistError(f"{line.where}: .ends without .subckt")
         elif first in (".param", ".params"):
@@ -425,27 +534,109 @@ def read_spice(text_or_path: str, readout: bool = True, base_dir: str | None = N
     for line in body:
         _card(ctx, line, prefix="", netmap=None, depth=0, ev=ctx.ev)
     _check_couplings(ctx)
+    if any("pwl" in (c.meta or {}) for c in nl.components):
+        stops = [a["stop"] for a in nl.analyses if a.get("type") == "tran"]
+        if stops:
+            expand_repeats(nl, max(stops))
     if names.orig:
         nl.meta["net_names"] = dict(names.orig)
     if ctx.ev.params:
         nl.meta["params"] = dict(ctx.ev.params)
     infer_roles(nl)
     if path and readout and os.path.exists(readout_path(path)):
-        nl.readout = _read_readout(readout_path(path))
+        nl.readout, raw = _read_readout(readout_path(path), names)
+        _untrim(nl, raw.get("diode_trim"), readout_path(path), names)
     return nl
 
 
-def _read_readout(p: str) -> Readout:
+def _untrim(nl: Netlist, trim, where: str, names: "_Names") -> None:
+    """Undo the row-source diode-drop trim a deck written by circuitqp carries (``"diode_trim"`` of its readout
+    map, {V card: dV}): the IR holds the ideal source values plus ``meta["diode_trim"]``, exactly as synthesized,
+    so the native engine (ideal switches for near-ideal diodes) answers the QP and the SPICE writer adds the trim
+    back for ngspice. NetlistError when the map names a source that is not a DC V card of the deck."""
+    if trim is None:
+        return
+    if not isinstance(trim, dict):
+        raise NetlistError(f"{where}: diode_trim must be an object {{source: volts}}")
+    out = {}
+    for raw_name, dv in trim.items():
+        name = str(raw_name)
+        hits = [c for c in nl.components if c.name.lower() == name.lower()
+                or str((c.meta or {}).get("spice_name", "")).lower() == name.lower()]
+        if len(hits) != 1 or hits[0].kind != "V" or hits[0].wave is not None:
+            raise NetlistError(f"{where}: diode_trim names {safe_text(name)!r}, which is not one DC voltage source "
+                               f"of the deck")
+        try:
+            v = float(dv)
+        except (TypeError, ValueError):
+            raise NetlistError(f"{where}: diode_trim of {safe_text(name)!r} is not a number") from None
+        if not math.isfinite(v) or abs(v) > 1.0:
+            raise NetlistError(f"{where}: diode_trim of {safe_text(name)!r} = {v!r} V is not a diode drop")
+        c = hits[0]
+        c.value = float(c.value or 0.0) - v
+        out[c.name] = v
+    nl.meta["diode_trim"] = out
+
+
+def _read_readout(p: str, names: "_Names | None" = None) -> tuple:
+    """(Readout, raw JSON dict) of the readout map ``p``; node names go through the deck's net-name map (a net the
+    reader renamed, e.g. ``@sum`` -> ``_sum``, is read under its new name)."""
     try:
         with open(p, encoding="utf-8") as fh:
             d = json.load(fh)
         if not isinstance(d, dict):
             raise ValueError("top level must be an object with nodes, matrix, offset")
-        return Readout.from_json(d)
+        if names is not None and isinstance(d.get("nodes"), list):
+            d = dict(d, nodes=[names.map.get(str(n).lower(), n) if isinstance(n, str) else n for n in d["nodes"]])
+        return Readout.from_json(d), d
     except NetlistError as exc:
         raise NetlistError(f"{p}: {exc}") from None
     except (ValueError, KeyError, TypeError, RecursionError, OSError) as exc:
         raise NetlistError(f"{p}: not a readout map ({type(exc).__name__}: {str(exc)[:200]})") from None
+
+
+MAX_SUBCKT_NESTING = 20
+
+
+def _collect_subckt(lines: list, k: int, into: dict, scope: tuple, level: int = 0) -> int:
+    """Read the ``.subckt`` definition starting at ``lines[k]`` into ``into`` (name -> (pins, body lines, the
+    .subckt line, parameter defaults, lookup scope)); definitions nested inside it are local to it (SPICE3 scoping:
+    visible to its body and to definitions nested deeper). Returns the index of its ``.ends`` line."""
+    line = lines[k]
+    toks = line.text.split()
+    if len(toks) < 2:
+        raise NetlistError(f"{line.where}: .subckt needs a name")
+    if level > MAX_SUBCKT_NESTING:
+        raise NetlistError(f"{line.where}: .subckt definitions nested more than {MAX_SUBCKT_NESTING} deep")
+    sname = toks[1].lower()
+    head, _, ptext = _split_params(line.text)
+    pins = [t.lower() for t in head.split()[1:]]
+    local = {}
+    inner_scope = (local,) + scope
+    inner = []
+    k += 1
+    while k < len(lines):
+        low = lines[k].text.lower().split()
+        first = low[0] if low else ""
+        if first == ".ends":
+            if len(low) > 1 and low[1] != sname:
+                raise NetlistError(f"{lines[k].where}: .ends {low[1]} closes .subckt {sname} "
+                                   f"(opened at {line.where})")
+            break
+        if first == ".subckt":
+            k = _collect_subckt(lines, k, local, inner_scope, level + 1)
+        elif first in (".end", ".control", ".endc"):
+            raise NetlistError(f"{lines[k].where}: {first} inside .subckt {sname} (opened at {line.where}; "
+                               "missing .ends?)")
+        else:
+            inner.append(lines[k])
+        k += 1
+    if k >= len(lines):
+        raise NetlistError(f"{line.where}: .subckt {sname} without .ends")
+    if sname in into:
+        raise NetlistError(f"{line.where}: .subckt {sname} defined twice (first at {into[sname][2].where})")
+    into[sname] = (pins, inner, line, _assignments(ptext, line.where), inner_scope)
+    return k
 
 
 def _split_params(s: str) -> tuple:
@@ -484,8 +675,12 @@ def _tran(toks: list, where: str, ev: Evaluator) -> dict:
     step, stop = vals[0], vals[1]
     start = vals[2] if len(vals) > 2 else 0.0
     tmax = vals[3] if len(vals) > 3 else None
+    if not all(math.isfinite(v) for v in vals):
+        raise NetlistError(f"{where}: .tran times must be finite, got {' '.join(f'{v:g}' for v in vals)}")
     if step <= 0:
-        raise NetlistError(f"{where}: .tran step must be > 0, got {step:g}")
+        hint = (" (LTspice's '.tran 0 STOP ...' leaves the step to the simulator; ngspice and circuitqp need the "
+                "output step: .tran STEP STOP [TSTART [TMAX]])") if step == 0 else ""
+        raise NetlistError(f"{where}: .tran step must be > 0, got {step:g}{hint}")
     if start < 0:
         raise NetlistError(f"{where}: .tran tstart must be >= 0, got {start:g}")
     if stop <= start:
@@ -619,7 +814,12 @@ def _source_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, 
     if len(toks) < 3:
         raise NetlistError(f"{where}: source {head} needs two nodes")
     dc, wave = _source(toks[3:], where, ev)
-    ctx.nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), dc, wave=wave))
+    meta = {}
+    if wave is not None and wave[0] == "PWL" and len(wave) == 3:   # PWL with r=/td=: expanded once the stop is known
+        meta["pwl"] = {"points": list(wave[1]), "r": wave[2].get("r"), "td": wave[2].get("td", 0.0),
+                       "where": where}
+        wave = ("PWL", [(t + meta["pwl"]["td"], v) for t, v in wave[1]])
+    ctx.nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), dc, wave=wave, meta=meta))
 
 
 def _diode_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
@@ -674,8 +874,44 @@ def _coupling_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head
     ctx.couplings.append((comp, where))
 
 
+def _ref_name(raw: str, prefix: str) -> str:
+    """The IR name of an element named on another card (K's inductors, F/H's controller): mapped like its own card's
+    name (:func:`_card` ``cname``), the subcircuit prefix included."""
+    nm = raw if _SAFE.match(raw) else raw[0] + re.sub(r"[^A-Za-z0-9_]", "_", raw[1:])
+    return f"{nm[0].upper()}{prefix}{nm[1:]}" if prefix else nm
+
+
+_CONTROLLERS = ("V", "L", "E", "H")     # elements with a branch-current unknown (ngspice's CKTfndBranch)
+
+
+def _ccsource_card(ctx, line, s, toks, prefix, net, cname, depth, ev, kind, head, where):
+    """``Fname n+ n- Vctrl gain`` (CCCS) / ``Hname n+ n- Vctrl transresistance`` (CCVS); the controller is named as
+    its own card is and checked after the last card (:func:`_check_couplings`)."""
+    what = "current gain" if kind == "F" else "transresistance (ohm)"
+    if len(toks) > 3 and toks[3].upper() in ("POLY", "VALUE", "TABLE"):
+        raise NetlistError(f"{where}: nonlinear controlled source {head} ({toks[3]}) is not supported")
+    if len(toks) != 5:
+        raise NetlistError(f"{where}: {kind} element {head} needs two nodes, a controlling element and a {what} "
+                           f"({kind}1 out 0 Vsense 2), got {len(toks) - 1} fields")
+    ctrl = toks[3]
+    if ctrl[0].upper() not in _CONTROLLERS:
+        raise NetlistError(f"{where}: {head}: controlling element {ctrl!r} must be a voltage source (or L, E, H: an "
+                           "element whose branch current is an unknown)")
+    val = _value(toks[4], ev, where)
+    comp = ctx.nl.add(Component(kind, cname(kind, head), (net(toks[1]), net(toks[2])), val,
+                                meta={"refs": (_ref_name(ctrl, prefix),)}))
+    ctx.controlled.append((comp, where))
+
+
 def _check_couplings(ctx) -> None:
-    """Every K names two inductors of the deck, and no pair is coupled twice (NetlistError with file:line)."""
+    """Every K names two inductors of the deck, and no pair is coupled twice; every F/H names a V/L/E/H element of
+    the deck (NetlistError with file:line)."""
+    for comp, where in ctx.controlled:
+        r = comp.meta["refs"][0]
+        if r not in ctx.nl:
+            raise NetlistError(f"{where}: {comp.name}: no controlling element named {r}")
+        if ctx.nl[r].kind not in _CONTROLLERS:
+            raise NetlistError(f"{where}: {comp.name}: {r} carries no branch current (use a V, L, E or H element)")
     seen = {}
     for comp, where in ctx.couplings:
         for r in comp.meta["refs"]:
@@ -692,7 +928,8 @@ def _check_couplings(ctx) -> None:
 
 # card parsers by KindSpec.syntax
 _ELEMENTS = {"passive": _passive_card, "source": _source_card, "diode": _diode_card,
-             "controlled": _controlled_card, "instance": _instance_card, "coupling": _coupling_card}
+             "controlled": _controlled_card, "instance": _instance_card, "coupling": _coupling_card,
+             "ccsource": _ccsource_card}
 
 
 _PASSIVE_KEYS = {"ic", "m", "scale", "tc", "tc1", "tc2", "temp", "dtemp", "r", "c", "l"}
@@ -768,9 +1005,10 @@ def _instance(ctx, line, s, toks, prefix, net, depth, ev):
     if not plain:
         raise NetlistError(f"{where}: instance {head} needs nodes and a subcircuit name")
     sname = plain[-1].lower()
-    if sname not in ctx.subckts:
+    found = next((sc[sname] for sc in ctx.scope if sname in sc), None)
+    if found is None:
         raise NetlistError(f"{where}: subcircuit {plain[-1]!r} is not defined")
-    pins, inner, defline, defaults = ctx.subckts[sname]
+    pins, inner, defline, defaults, scope = found
     conn = plain[:-1]
     if len(conn) != len(pins):
         raise NetlistError(f"{where}: {head} connects {len(conn)} nodes, {sname} has {len(pins)} pins")
@@ -786,8 +1024,12 @@ def _instance(ctx, line, s, toks, prefix, net, depth, ev):
     inner_ev = ev.child(local)
     inst = re.sub(r"[^a-z0-9_]", "_", head.lower())
     mp = {p: net(c) for p, c in zip(pins, conn)}
-    for ln2 in inner:
-        _card(ctx, ln2, prefix=f"{prefix}{inst}_", netmap=mp, depth=depth + 1, ev=inner_ev)
+    outer, ctx.scope = ctx.scope, scope        # names in the body resolve in the definition's scope
+    try:
+        for ln2 in inner:
+            _card(ctx, ln2, prefix=f"{prefix}{inst}_", netmap=mp, depth=depth + 1, ev=inner_ev)
+    finally:
+        ctx.scope = outer
 
 
 _ROLE_PATTERNS = [("R", re.compile(r"^RS(\d+)_"), "star"), ("D", re.compile(r"^DR(\d+)$"), "diode"),

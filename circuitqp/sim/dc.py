@@ -196,13 +196,60 @@ def _initial_states(m: PortSystem, initial_on) -> np.ndarray:
     return on
 
 
+REGULARIZED_LEMKE_EPS = 1e-12   # degenerate route: Lemke on M + eps max|M_kk| I (a series resistor per diode)
+
+
+def degenerate_lcp_state(M: np.ndarray, q: np.ndarray, eps: float = REGULARIZED_LEMKE_EPS):
+    """Conducting set (n,) bool of a solution of the LCP w = q + M z >= 0, z >= 0, z'w = 0 with a symmetric
+    positive semidefinite, singular M (a convex array at a degenerate vertex: more active rows than the solution
+    needs, so the currents are not unique and plain Lemke's pivots lose the basis), or None.
+
+    Lemke on M + eps max|M_kk| I (positive definite: no ray in exact arithmetic; physically a tiny series
+    resistance per diode) gives the support S; a basic solution of {z_S >= 0 : M_SS z_S = -q_S} (HiGHS dual
+    simplex, rows scaled to unit max) drops the dependent ports (for a PSD M their voltages follow the kept ones,
+    so the off-rows' w is unchanged). Returns its support; the caller solves and checks that state exactly
+    (nothing here is trusted). None when M is not symmetric, Lemke fails or the purification LP is infeasible."""
+    from scipy.optimize import linprog
+    n = q.size
+    mmax = float(np.abs(M).max(initial=0.0))
+    if n == 0 or mmax == 0 or np.abs(M - M.T).max() > 1e-8 * mmax:
+        return None
+    dm = max(float(np.abs(np.diag(M)).max()), 1e-300)
+    try:
+        z, _ = lemke(M + eps * dm * np.eye(n), q)
+    except (InfeasibleError, SimulationError):
+        return None
+    S = np.flatnonzero(z > 0)
+    on = np.zeros(n, bool)
+    if S.size == 0:
+        return on
+    MS = M[np.ix_(S, S)]
+    rs = 1.0 / np.maximum(np.abs(MS).max(axis=1), 1e-300)
+    sol = linprog(np.zeros(S.size), A_eq=MS * rs[:, None], b_eq=-q[S] * rs, bounds=(0, None), method="highs-ds")
+    if sol.status != 0:
+        return None
+    on[S[sol.x > 0]] = True
+    return on
+
+
 def _lemke_dc(m: PortSystem, lu, x0: np.ndarray):
-    """Lemke on the dense port matrix, then the exact solve with the found states: (x, currents, on, pivots)."""
+    """Lemke on the dense port matrix, then the exact solve with the found states: (x, currents, on, pivots).
+    When plain Lemke ends on a ray or does not converge and the port matrix is symmetric (a convex array), the
+    degenerate route (:func:`degenerate_lcp_state`) proposes a state, which the sparse active-set method solves,
+    corrects and checks exactly; InfeasibleError when that fails too."""
     Bd = m.B.toarray()
     YiB = lu.solve(Bd)
     Z = -(Bd.T @ YiB)         # v = v0 + Z i ; v = V(anode) - V(cathode) = -B^T x
     v0 = -(Bd.T @ x0)
-    i_d, pivots = lemke(-Z, -v0)
+    try:
+        i_d, pivots = lemke(-Z, -v0)
+    except (InfeasibleError, SimulationError) as exc:
+        on = degenerate_lcp_state(-Z, -v0)
+        res = None if on is None else _active_set(m, x0, on, 200)
+        if res is None:
+            raise exc
+        x, cur, on, solves = res
+        return x, cur, on, solves
     on = i_d > 0
     # final exact solve with the found states: on-diodes are 0-V sources, off-diodes open
     try:
@@ -222,7 +269,7 @@ def _lemke_dc(m: PortSystem, lu, x0: np.ndarray):
 
 
 def _active_set(m: PortSystem, x0: np.ndarray | None, on: np.ndarray, max_iter: int,
-                confidence: np.ndarray | None = None):
+                confidence: np.ndarray | None = None, solver=None):
     """Block principal pivoting on the diode states in the sparse MNA (module docstring).
 
     Every diode violating its law is flipped while the number of violations falls (Judice-Pires; BLOCK_BUDGET
@@ -234,15 +281,31 @@ def _active_set(m: PortSystem, x0: np.ndarray | None, on: np.ndarray, max_iter: 
     state) the rules above take over. States are solved by :class:`_StateSolver` (few LUs); the final
     state is re-solved with its own LU and re-checked. Returns (x (N,), currents (nd,), on, state solves) at a
     state satisfying i >= 0 (on) and v <= 0 (off) to ACTIVE_SET_TOL, or None when it cycles, meets only singular
-    states, or exceeds ``max_iter`` state solves."""
+    states, or exceeds ``max_iter`` state solves. ``solver``: a :class:`_StateSolver` of ``m`` whose base is
+    already factored (:meth:`_StateSolver.adopt`, e.g. a cached LU of the start state): no factorization at the
+    start, and states near its base are bordered solves of it; after the call its base is the final state's LU."""
     nd = len(m.diodes)
     nn = len(m.nodes)
-    ss = _StateSolver(m)
+    ss = solver if solver is not None else _StateSolver(m)
     try:
-        x, cur = ss.exact(on)
+        if solver is not None and solver.base is not None:
+            x, cur = ss.solve(on)
+            if not np.array_equal(ss.base, on):
+                x, cur = ss.exact(on)
+        else:
+            x, cur = ss.exact(on)
     except SingularCircuitError:
-        on = np.zeros(nd, bool)
-        x, cur = ss.exact(on)
+        # dependent conducting ports (a degenerate vertex: more active rows than the solution needs): keep an
+        # independent subset, most confident first; the dropped ports then carry 0 A at 0 V (see independent)
+        red = ss.independent(on, None if confidence is None else -confidence)
+        try:
+            if red is None:
+                raise SingularCircuitError("singular diode state")
+            on = red
+            x, cur = ss.exact(on)
+        except SingularCircuitError:
+            on = np.zeros(nd, bool)
+            x, cur = ss.exact(on)
     # voltage scale: the all-off solution x0, or (warm start, x0 None) the start state's solution
     vs = max(float(np.abs((x if x0 is None else x0)[:nn]).max(initial=0.0)), float(np.abs(m.u).max(initial=0.0)),
              1e-300)
@@ -440,6 +503,60 @@ class _StateSolver:
     def exact(self, on):
         x = self._factor(on)
         return self._split(x, on)
+
+    def adopt(self, on, lu):
+        """Take ``lu`` (the LU of state ``on``'s bordered matrix, as :meth:`_factor` builds it) as the base without
+        factoring: one back-solve for the base solution with the current ``m.u``."""
+        m = self.m
+        k_on = np.flatnonzero(on)
+        self.base = np.asarray(on, bool).copy()
+        self.lu = lu
+        self.size = m.N + k_on.size
+        self.pos = np.full(on.size, -1)
+        self.pos[k_on] = m.N + np.arange(k_on.size)
+        self.x0 = lu.solve(np.concatenate([m.u, np.zeros(k_on.size)]))
+        self.cache = {}
+        return self
+
+    def independent(self, on, rank_key=None, rtol: float = 1e-9):
+        """The largest subset of the conducting diodes ``on`` (nd,) bool whose ports are independent, or None when
+        the all-off matrix Y is singular. The state's bordered matrix is singular exactly when the port matrix
+        G = B_on' Y^-1 B_on (p x p, ohm) is; G's columns are taken greedily in the order of ``rank_key`` (nd,),
+        ascending (default: diode order), and one is kept when its pivoted-Cholesky remainder exceeds ``rtol`` x
+        the largest diagonal of G. For a positive semidefinite port matrix (a convex array) a dropped port's
+        voltage is a fixed combination of the kept ones': 0 V with them, so it is consistent as an off diode
+        carrying 0 A (a degenerate vertex, where the LCP's currents are not unique)."""
+        m = self.m
+        k_on = np.flatnonzero(on)
+        if k_on.size <= 1:
+            return on.copy()
+        if getattr(self, "ylu", None) is None:
+            try:
+                self.ylu = m.factor()
+            except SingularCircuitError:
+                self.ylu = False
+        if self.ylu is False:
+            return None
+        Bon = m.B[:, k_on].toarray()
+        G = Bon.T @ self.ylu.solve(Bon)
+        G = 0.5 * (G + G.T)
+        order = (np.arange(k_on.size) if rank_key is None else
+                 np.argsort(np.asarray(rank_key, float)[k_on], kind="stable"))
+        tol = rtol * max(float(np.abs(np.diag(G)).max()), 1e-300)
+        keep = []
+        L = np.zeros((k_on.size, k_on.size))        # Cholesky factor of G[keep, keep], grown column by column
+        for j in order:
+            r = len(keep)
+            g = G[keep, j] if r else np.zeros(0)
+            ell = sla.solve_triangular(L[:r, :r], g, lower=True) if r else g
+            dj = float(G[j, j] - ell @ ell)
+            if dj > tol:
+                L[r, :r] = ell
+                L[r, r] = np.sqrt(dj)
+                keep.append(j)
+        out = np.zeros(on.size, bool)
+        out[k_on[keep]] = True
+        return out
 
     def solve(self, on):
         if self.base is None:

@@ -18,29 +18,47 @@ def _scales(ckt: Circuit, x: np.ndarray):
 
 def _event_rows(ckt: Circuit) -> sp.csr_matrix:
     """Switching functions of the piecewise-linear devices in their present states, (n_pl, N) CSR; cached per
-    state tuple on the circuit (a device's switching function depends on its state only)."""
+    state tuple on the circuit (a device's switching function depends on its state only). Built from the
+    circuit's ``switching_table`` (one pattern for both states, made once): a new state tuple costs one
+    ``np.where`` over the table's entries instead of a Python pass over the devices and a COO conversion."""
     cache = ckt.__dict__.setdefault("_event_rows_cache", {})
     key = ckt.states()
     hit = cache.get(key)
     if hit is not None:
         return hit
-    dev = ckt.__dict__.setdefault("_event_dev_cache", {})
+    tab = ckt.__dict__.get("_event_table")
+    if tab is None:
+        rows, cols, v0, v1, _ = switching_table(ckt)
+        n = len(ckt.pl)
+        order = np.lexsort((cols, rows))
+        rows, cols, v0, v1 = rows[order], cols[order], v0[order], v1[order]
+        indptr = np.zeros(n + 1, np.int64)
+        np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+        tab = ckt._event_table = (rows, cols.astype(np.int32 if ckt.N < 2**31 else np.int64), v0, v1, indptr)
+    rows, cols, v0, v1, indptr = tab
+    st = np.asarray(key, dtype=bool)
+    data = np.where(st[rows], v1, v0) if rows.size else np.zeros(0)
+    out = sp.csr_matrix((data, cols, indptr), shape=(len(ckt.pl), ckt.N))
+    if len(cache) > 4096:
+        cache.clear()
+    cache[key] = out
+    return out
+
+
+def _event_rows_plain(ckt: Circuit) -> sp.csr_matrix:
+    """``_event_rows`` by the per-device pass (each device's ``event()`` in its present state, summed in a COO
+    conversion): the plain computation the table-based rows are checked against
+    (tests/sim/test_engine_fast_paths_s6.py)."""
     idxs, coefs = [], []
-    for k, d in enumerate(ckt.pl):
-        ic = dev.get((k, key[k]))
-        if ic is None:
-            ic = dev[(k, key[k])] = d.event()
+    for d in ckt.pl:
+        ic = d.event()
         idxs.append(ic[0])
         coefs.append(ic[1])
     lens = np.fromiter(map(len, idxs), dtype=np.int64, count=len(idxs))
     rows = np.repeat(np.arange(len(idxs)), lens)
     cols = np.fromiter((i for idx in idxs for i in idx), dtype=np.int64, count=int(lens.sum()))
     vals = np.fromiter((c for coef in coefs for c in coef), dtype=float, count=int(lens.sum()))
-    out = sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
-    if len(cache) > 4096:
-        cache.clear()
-    cache[key] = out
-    return out
+    return sp.csr_matrix((vals, (rows, cols)), shape=(len(ckt.pl), ckt.N))
 
 
 def _event_tols(ckt: Circuit, vs: float, is_: float) -> np.ndarray:

@@ -337,6 +337,28 @@ class _BatchContext(SetupContext):
                 raise NetlistError(f"unknown net {exc.args[0]!r}") from None
         return super().node(net)
 
+    def register(self, device) -> None:
+        """Also keep batch devices (array names), whose members :meth:`branch_of` finds by name."""
+        if isinstance(device.name, np.ndarray):
+            self.__dict__.setdefault("batches", []).append(device)
+        else:
+            super().register(device)
+
+    def branch_of(self, name, who: str = ""):
+        """Branch-current unknown of ``name``, also when it is a member of a batch device (the member table is
+        built on the first call: only circuits with current-controlled sources pay for it)."""
+        members = self.__dict__.get("members")
+        if members is None:
+            members = self.members = {str(nm).upper(): (d, k) for d in self.__dict__.get("batches", [])
+                                      for k, nm in enumerate(d.name.tolist())}
+        hit = members.get(str(name).upper())
+        if hit is None:
+            return super().branch_of(name, who)
+        d, k = hit
+        if d.branch_kind in (None, "switch"):
+            raise NetlistError(f"{who + ': ' if who else ''}{name} carries no branch current")
+        return int(np.atleast_1d(d.find_branch())[k])
+
     def _new(self, name, kind, owner):
         raise AssertionError("allocated through branch/internal")  # pragma: no cover
 

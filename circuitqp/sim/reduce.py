@@ -379,12 +379,52 @@ def _want(ckt, want_currents) -> set:
     return want
 
 
+MEMO_SIZE = 16     # reductions remembered per circuit (``reduce_descriptor``'s value-keyed memo) ...
+MEMO_BYTES = 64 * 2**20   # ... and at most this many bytes of their arrays (the newest one is always kept)
+
+
+def _memo_key(ckt, G, C, want_currents, use_dense):
+    """Key of the reduction memo: the exact values and pattern of sparse G and C (the reduction is a function of
+    them, the source incidence U and the wanted currents only), or None (dense inputs: not memoized)."""
+    if not (sp.issparse(G) and sp.issparse(C)):
+        return None
+    G, C = G.tocsr(), C.tocsr()
+    return (bool(use_dense), None if want_currents is None else frozenset(want_currents), id(ckt.U), G.shape,
+            G.data.tobytes(), G.indices.tobytes(), G.indptr.tobytes(),
+            C.data.tobytes(), C.indices.tobytes(), C.indptr.tobytes())
+
+
 def reduce_descriptor(ckt, G, C, want_currents=None, dense: bool | None = None) -> Reduced:
     """See ``Circuit.reduce``. ``want_currents``: eliminated branch currents to reconstruct (default: those of
     piecewise-linear devices and V sources). Small circuits (<= DENSE_MAX unknowns, or ``dense=True``) run the
     algorithm on dense arrays, larger ones on sparse matrices. Raises SingularCircuitError naming the nets of a
-    floating node or a source loop (HigherIndexError for an index-2 circuit)."""
-    ops = _DenseOps(ckt, G, C) if (dense or (dense is None and ckt.N <= DENSE_MAX)) else _SparseOps(ckt, G, C)
+    floating node or a source loop (HigherIndexError for an index-2 circuit).
+
+    Dense-path results are remembered per circuit (the last ``MEMO_SIZE``, at most ``MEMO_BYTES``), keyed by the
+    exact values and
+    pattern of G and C: the same state set reduced again (the stability verdict after an exact-engine run, a
+    board's repeated code set) returns the same ``Reduced`` object (treat it as read-only)."""
+    use_dense = bool(dense or (dense is None and ckt.N <= DENSE_MAX))
+    key = _memo_key(ckt, G, C, want_currents, use_dense) if use_dense else None
+    if key is not None:
+        memo = ckt.__dict__.setdefault("_reduce_memo", {})
+        hit = memo.pop(key, None)
+        if hit is not None:
+            memo[key] = hit                       # most recently used last
+            return hit[0]
+        red = _reduce_descriptor(ckt, G, C, want_currents, use_dense)
+        memo[key] = (red, sum(getattr(red, f).nbytes for f in ("A", "B", "Bd", "Oy", "Ow", "Od", "Odd", "yproj")))
+        total = sum(v[1] for v in memo.values())
+        while len(memo) > 1 and (len(memo) > MEMO_SIZE or total > MEMO_BYTES):
+            total -= memo.pop(next(iter(memo)))[1]
+        if MEMO_SIZE <= 0:
+            memo.clear()
+        return red
+    return _reduce_descriptor(ckt, G, C, want_currents, use_dense)
+
+
+def _reduce_descriptor(ckt, G, C, want_currents, use_dense: bool) -> Reduced:
+    ops = _DenseOps(ckt, G, C) if use_dense else _SparseOps(ckt, G, C)
     N, m = ckt.N, ckt.m
     G, C, U = ops.G, ops.C, ops.U
     rc = ops.constraint_rows(ckt)

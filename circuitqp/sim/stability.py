@@ -86,7 +86,8 @@ def analyze(ckt: Circuit, states=None, x_op=None, top: int = 6, max_modes: int =
         return _analyze_pencil(ckt, G, st, top, max_modes, rel_tol, abs_tol, C=C)
     if red.r == 0:
         return Verdict(True, np.zeros(0, complex), [], st, 0, 0.0)
-    lam, V = np.linalg.eig(red.A)
+    # the engine's modal form of the same reduction (same matrix object: reduce_descriptor's memo) when it has one
+    lam, V = red.info.get("eig") or np.linalg.eig(red.A)
     order = np.argsort(-lam.real)
     lam, V = lam[order], V[:, order]
     thr = max(rel_tol * np.abs(lam).max(), abs_tol)

@@ -36,6 +36,7 @@ import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
 from circuitqp.errors import InputError, SimulationError, SingularCircuitError
+from circuitqp.jit import HAVE_NUMBA, njit
 from circuitqp.sim.integrator import StiffEngine
 from circuitqp.sim.engines import ENGINES, EngineSpec, engine, register  # noqa: F401 (ENGINES re-export)
 from circuitqp.sim.events import _event_rows, _event_tols, _factor, _scales  # noqa: F401 (re-export)
@@ -59,9 +60,19 @@ class blas_threads:
         self.n = n
         self.saved = []
 
+    _cache = None          # (len(sys.modules) at the last scan, [(get, set)])
+
     @classmethod
     def _libs(cls):
+        """(get, set) thread-count functions of every OpenBLAS library loaded in this process. The scan of
+        /proc/self/maps (~1-2 ms) is cached and redone only when modules were imported since (an extension
+        module is how another OpenBLAS would get loaded)."""
         import ctypes
+        import sys
+        hit = cls._cache
+        if hit is not None and hit[0] == len(sys.modules):
+            return hit[1]
+        n_mod = len(sys.modules)
         out = []
         try:
             paths = {ln.split()[-1] for ln in open("/proc/self/maps") if "openblas" in ln.lower()}
@@ -78,6 +89,7 @@ class blas_threads:
                     break
                 except AttributeError:
                     continue
+        cls._cache = (n_mod, out)
         return out
 
     def __enter__(self):
@@ -137,8 +149,12 @@ def _flush(M, rel: float = 1e-30):
     """Zero entries below rel*max|M| (subnormal numbers make BLAS calls orders of magnitude slower)."""
     if M.size == 0:
         return M
-    thr = rel * np.abs(M).max()
-    out = np.where(np.abs(M) < max(thr, 1e-290), 0.0, M)
+    a = np.abs(M)
+    thr = max(rel * a.max(), 1e-290)
+    tiny = a < thr
+    if not np.any(tiny & (a != 0)):
+        return M                  # nothing to flush (zeros stay zeros): no copy
+    out = np.where(tiny, 0.0, M)
     return out.astype(M.dtype, copy=False)
 
 
@@ -212,6 +228,100 @@ def _phi1(lam: np.ndarray, mu: complex, p: int, tau: float, el: np.ndarray | Non
         return out
 
 
+@njit
+def _row_value(lam, c0, P, MU, CA, tau, ser0, ser1):
+    """Re(sum_i c0_i e^(lam_i tau) + sum_j sum_i CA_ji Phi_Pj(lam_i, MU_j, tau)): one switching function of a
+    segment at one offset tau (s), the compiled form of ``ExactEngine._row_fn``'s modal sum (the same formula,
+    series branch and underflow flush as ``_phi1``/``_exp``; ``ser0``/``ser1`` the series coefficients)."""
+    acc = 0.0
+    for i in range(lam.shape[0]):
+        lm = lam[i]
+        z = lm * tau
+        el = 0j if z.real < -600.0 else np.exp(z)
+        s = c0[i] * el
+        for j in range(P.shape[0]):
+            mu = MU[j]
+            d = mu - lm
+            zz = d * tau
+            if abs(zz) < 0.5:
+                c = ser0 if P[j] == 0 else ser1
+                ser = c[c.shape[0] - 1] + 0j
+                for q in range(c.shape[0] - 2, -1, -1):
+                    ser = ser * zz + c[q]
+                ph = el * (tau ** (P[j] + 1)) * ser
+            else:
+                if mu == 0:
+                    em = 1.0 + 0j
+                else:
+                    zm = mu * tau
+                    em = 0j if zm.real < -600.0 else np.exp(zm)
+                if P[j] == 0:
+                    ph = (em - el) / d
+                else:
+                    ph = (em * (zz - 1.0) + el) / (d * d)
+            s += CA[j, i] * ph
+        acc += s.real
+    return acc
+
+
+def _exp_real(z):
+    """exp(z) of a real array with underflow flushed to exact zero (no subnormals)."""
+    return np.where(z < -600.0, 0.0, np.exp(np.maximum(z, -600.0)))
+
+
+def _phi_real(lam: np.ndarray, mu: float, p: int, tau: np.ndarray, el: np.ndarray) -> np.ndarray:
+    """``_phi`` for real eigenvalues ``lam`` (r,) and a real exponent ``mu``, in real arithmetic, shape (r, T);
+    ``el`` = exp(lam tau) (r, T). The same formula and series branch as ``_phi`` (whose result for these inputs
+    has an exactly zero imaginary part)."""
+    lam = lam[:, None]
+    tau = np.asarray(tau, float)[None, :]
+    d = mu - lam
+    z = d * tau
+    small = np.abs(z) < 0.5
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        em = _exp_real(mu * tau) if mu != 0 else np.ones(tau.shape)
+        if p == 0:
+            big = (em - el) / d
+        else:
+            big = (em * (z - 1.0) + el) / (d * d)
+        if small.any():
+            zs = z[small]
+            c = _SER[p]
+            ser = np.full(zs.shape, c[-1])
+            for k in range(c.size - 2, -1, -1):
+                ser = ser * zs + c[k]
+            tb_ = np.broadcast_to(tau, z.shape)[small]
+            big[small] = el[small] * (tb_ ** (p + 1)) * ser
+        return big
+
+
+class _Split:
+    """Modal states (r, T) held as the real modes' states XR (nR, T) float and the complex modes' XC (nC, T)
+    complex (``_Model.state_split``). A real mode (real eigenvalue with an exactly real eigenvector) enters every
+    output through exactly real columns of EyV, OyV and V, so only the real part of its state matters and it is
+    propagated in real arithmetic (79 of the MAV array's 83 modes)."""
+
+    __slots__ = ("R", "Cx", "XR", "XC", "r")
+
+    def __init__(self, R, Cx, XR, XC, r):
+        self.R, self.Cx, self.XR, self.XC, self.r = R, Cx, XR, XC, r
+
+    @property
+    def shape(self):
+        return (self.r, self.XR.shape[1])
+
+    def __getitem__(self, key):
+        _, cols = key
+        return _Split(self.R, self.Cx, self.XR[:, cols], self.XC[:, cols], self.r)
+
+    def full(self) -> np.ndarray:
+        """The complex (r, T) array (real modes with a zero imaginary part)."""
+        out = np.zeros(self.shape, complex)
+        out[self.R] = self.XR
+        out[self.Cx] = self.XC
+        return out
+
+
 class _Model:
     """A reduced system for one state set; its modal form (or the matrix-exponential fallback) is built on
     first use for integration (``prepare``), not for consistency checks."""
@@ -243,6 +353,7 @@ class _Model:
         m = red.B.shape[1]
         if r:
             lam, V = np.linalg.eig(red.A)
+            red.info["eig"] = (lam, V)     # reused by the stability verdict on the same reduction
             try:
                 Vinv = np.linalg.inv(V)
                 cond = np.linalg.norm(V, 1) * np.linalg.norm(Vinv, 1)
@@ -305,6 +416,75 @@ class _Model:
                     X = X + np.asarray(a)[:, None] * _phi(self.lam, mu, p, tau, el)
         return X
 
+    def modes(self):
+        """(R, Cx, lam_R real, lam_C): indices of the real modes (real eigenvalue, exactly real eigenvector
+        column) and of the others; recomputed when ``lam`` or ``V`` is replaced (the board's eigen-updates)."""
+        c = self.__dict__.get("_modes")
+        if c is None or c[0] is not self.lam or c[1] is not self.V:
+            lam, V = self.lam, self.V
+            real = (np.imag(lam) == 0) & ~np.any(np.imag(V) != 0, axis=0)
+            R, Cx = np.flatnonzero(real), np.flatnonzero(~real)
+            c = self._modes = (lam, V, R, Cx, np.ascontiguousarray(np.real(lam[R])), lam[Cx])
+        return c[2:]
+
+    def state_split(self, xi0, forcing, tau):
+        """``state`` as a ``_Split`` (real modes in real arithmetic); the plain ``state`` array in the
+        matrix-exponential fallback or without modes. Law: ``state_split(...).full()`` has the real part of
+        ``state(...)`` on the real modes and equals it on the others (tests/sim/test_engine_fast_paths_s6.py)."""
+        if self.r == 0 or not self.modal:
+            return self.state(xi0, forcing, tau)
+        tau = np.atleast_1d(np.asarray(tau, float))
+        if tau.size == 1:
+            # one offset (event location, segment ends): the complex one-offset path, split afterwards
+            R, Cx, _, _ = self.modes()
+            X = self.state(xi0, forcing, tau)
+            return _Split(R, Cx, np.ascontiguousarray(X[R].real), X[Cx], self.r)
+        R, Cx, lamR, lamC = self.modes()
+        with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+            elR = _exp_real(lamR[:, None] * tau[None, :])
+            XR = elR * np.real(xi0[R])[:, None]
+            if Cx.size:
+                elC = _exp(lamC[:, None] * tau[None, :])
+                XC = elC * xi0[Cx][:, None]
+            else:
+                XC = np.zeros((0, tau.size), complex)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for (p, mu), a in forcing.items():
+                a = np.asarray(a)
+                if not np.any(a != 0):
+                    continue
+                aR = a[R]
+                if R.size and np.any(aR != 0):
+                    if complex(mu).imag == 0:
+                        # phi is real for a real mode and a real mu: Re(a phi) = Re(a) phi
+                        XR = XR + np.real(aR)[:, None] * _phi_real(lamR, float(complex(mu).real), p, tau, elR)
+                    else:
+                        XR = XR + (aR[:, None] * _phi(lamR.astype(complex), mu, p, tau, elR)).real
+                if Cx.size:
+                    XC = XC + a[Cx][:, None] * _phi(lamC, mu, p, tau, elC)
+        return _Split(R, Cx, XR, XC, self.r)
+
+    def _split_cols(self, M, rows, slot):
+        """(M[rows][:, R] real, M[rows][:, Cx] real part, imaginary part) of a modal map M (EyV or OyV), cached
+        per (rows array, M, mode split) by identity in ``slot``."""
+        R, Cx, _, _ = self.modes()
+        c = self.__dict__.get(slot)
+        if c is None or c[0] is not rows or c[1] is not M or c[2] is not R:
+            Mr = M if rows is None else M[rows]
+            c = (rows, M, R, np.ascontiguousarray(np.real(Mr[:, R])), np.ascontiguousarray(np.real(Mr[:, Cx])),
+                 np.ascontiguousarray(np.imag(Mr[:, Cx])))
+            self.__dict__[slot] = c
+        return c[3:]
+
+    def _split_product(self, M, rows, X: _Split, slot):
+        """Re(M[rows] @ X) for a modal map M whose real-mode columns are exactly real."""
+        MR, MCr, MCi = self._split_cols(M, rows, slot)
+        out = MR @ X.XR
+        if X.Cx.size:
+            out += MCr @ X.XC.real
+            out -= MCi @ X.XC.imag
+        return out
+
     def _state_expm(self, y0, forcing, tau):
         """Matrix-exponential propagation of the input-augmented system (defective A)."""
         r = self.r
@@ -341,19 +521,33 @@ class _Model:
             if not self.r:
                 return out
             if self._OyV is None and Xi.shape[1] < self.r:
-                return out + red.Oy @ (self.V @ Xi).real
+                return out + red.Oy @ self._v_times(Xi)
             return out + self._re_product(None, Xi)
         out = red.Ow[rows] @ W + red.Od[rows] @ Wd + red.Odd[rows] @ Wdd
         if not self.r:
             return out
         if self._OyV is None and Xi.shape[1] < self.r:
-            return out + red.Oy[rows] @ (self.V @ Xi).real
+            return out + red.Oy[rows] @ self._v_times(Xi)
         return out + self._re_product(rows, Xi)
+
+    def _v_times(self, Xi):
+        """Re(V @ Xi) (r, T), for a plain array or a ``_Split``."""
+        if isinstance(Xi, _Split):
+            return self._split_product(self.V, None, Xi, "_split_V")
+        return (self.V @ Xi).real
 
     def _re_product(self, rows, Xi):
         """Re(OyV[rows] @ Xi) = Re(OyV) @ Re(Xi) - Im(OyV)[:, c] @ Im(Xi)[c] over the modes c whose output column
         is complex (most modes of the arrays are real: their Im parts are exact zeros), one real product instead
         of a complex one. The split of OyV is kept for the last ``rows`` array and OyV seen (by identity)."""
+        if isinstance(Xi, _Split):
+            if rows is not None and self._OyV is None and self.modal:
+                # only the requested rows of the modal output map: Oy[rows] @ V (k, r), not the (N, r) map
+                c = self.__dict__.get("_OyV_rows")
+                if c is None or c[0] is not rows or c[1] is not self.V:
+                    c = self._OyV_rows = (rows, self.V, _flush(self.red.Oy[rows] @ self.V))
+                return self._split_product(c[2], None, Xi, "_split_OyV_rows")
+            return self._split_product(self.OyV, rows, Xi, "_split_OyV")
         full = self.OyV
         c = self.__dict__.get("_split_cache")
         if c is None or c[0] is not rows or c[1] is not full:
@@ -368,8 +562,13 @@ class _Model:
         return out
 
     def g_at(self, Xi, W, Wd, Wdd):
+        """Switching functions (n_pl, T) from modal states Xi (array or ``_Split``) and source values."""
         out = self.Ew @ W + self.Ed @ Wd + self.Edd @ Wdd
-        return out + (self.EyV @ Xi).real if self.r else out
+        if not self.r:
+            return out
+        if isinstance(Xi, _Split):
+            return out + self._split_product(self.EyV, None, Xi, "_split_EyV")
+        return out + (self.EyV @ Xi).real
 
 
 class _Sources:
@@ -411,6 +610,16 @@ def _eval_terms(terms, tau):
     for c, p, mu in terms:
         out = out + c * (tau ** p if p else 1.0) * (np.exp(mu * tau) if mu != 0 else 1.0)
     return out.real
+
+
+def _row_modal_numpy(lam, c0, terms, tau):
+    """The modal sum of ``_row_value`` with numpy (c0 @ e^(lam tau) + sum ca @ Phi), real part."""
+    with np.errstate(over="ignore", invalid="ignore", under="ignore"):
+        el = _exp(lam * tau)
+        acc = c0 @ el
+        for p, mu, ca in terms:
+            acc = acc + ca @ _phi1(lam, mu, p, tau, el)
+    return float(np.real(acc))
 
 
 class ExactEngine:
@@ -633,7 +842,7 @@ class ExactEngine:
                 cout = is_out[start:start + csize]
                 csize = min(4 * csize, 8192)
                 tau = chunk - t
-                Xi = m.state(xi0, forcing, tau)
+                Xi = m.state_split(xi0, forcing, tau)
                 Wv, Wdv, Wddv = seg(tau)
                 self.counters["samples"] += tau.size
                 kbad = None
@@ -746,7 +955,7 @@ class ExactEngine:
 
     def _x_at_time(self, m, xi0, forcing, seg, t0, tt):
         tau = np.array([tt - t0])
-        Xi = m.state(xi0, forcing, tau)
+        Xi = m.state_split(xi0, forcing, tau)
         W, Wd, Wdd = seg(tau)
         return m.x_at(Xi, W, Wd, Wdd)[:, 0]
 
@@ -768,15 +977,25 @@ class ExactEngine:
         lam = m.lam
         keys = seg.keys
         sw = (m.Ew[e] @ seg.coef[0] + m.Ed[e] @ seg.coef[1] + m.Edd[e] @ seg.coef[2]) if keys else None
+        if HAVE_NUMBA:
+            # compiled modal sum (``_row_value``); the numpy form below is the same formula
+            lam_c = np.ascontiguousarray(lam, dtype=complex)
+            c0_c = np.ascontiguousarray(c0, dtype=complex)
+            P = np.array([p for p, _, _ in terms], np.int64)
+            MU = np.array([complex(mu) for _, mu, _ in terms], complex)
+            CA = (np.ascontiguousarray(np.array([ca for _, _, ca in terms], dtype=complex)) if terms
+                  else np.zeros((0, lam_c.size), complex))
+            ser0, ser1 = _SER[0], _SER[1]
+
+            def modal(tau):
+                return _row_value(lam_c, c0_c, P, MU, CA, float(tau), ser0, ser1)
+        else:
+            def modal(tau):
+                return _row_modal_numpy(lam, c0, terms, tau)
 
         def g(tt):
             tau = tt - t0
-            with np.errstate(over="ignore", invalid="ignore", under="ignore"):
-                el = _exp(lam * tau)
-                acc = c0 @ el
-                for p, mu, ca in terms:
-                    acc = acc + ca @ _phi1(lam, mu, p, tau, el)
-            val = acc.real
+            val = modal(tau)
             if sw is not None:
                 basis = np.array([(tau ** p if p else 1.0) * (np.exp(mu * tau) if mu != 0 else 1.0)
                                   for p, mu in keys])
@@ -788,7 +1007,7 @@ class ExactEngine:
         """Earliest crossing time in (ta, tb] of a switching function that is violated at tb."""
         def g_at(tt):
             tau = np.array([tt - t0])
-            Xi = m.state(xi0, forcing, tau)
+            Xi = m.state_split(xi0, forcing, tau)
             W, Wd, Wdd = seg(tau)
             return m.g_at(Xi, W, Wd, Wdd)[:, 0]
         ga, gb = g_at(ta), g_at(tb)
@@ -1108,6 +1327,32 @@ def uic_state(ckt: Circuit, netlist) -> tuple:
     return x0, q0
 
 
+def consistent_uic_start(ckt: Circuit, q0: np.ndarray, t: float = 0.0) -> np.ndarray | None:
+    """The t = 0 solution SPICE reports under UIC for a linear circuit (no PL or smooth nonlinear devices): every
+    MNA row with capacitance (or inductance) holds its charge (flux) C_i x = q0_i, every other row its algebraic
+    equation G_i x = u_i(t) (so a node between a resistor and an inductor carrying its IC= current takes the
+    voltage that current implies). x (N,), or None when that system is singular or its solution not finite (an
+    initial condition the circuit cannot hold at t = 0, e.g. a capacitor across a voltage source: the caller keeps
+    the raw UIC state)."""
+    import warnings
+    if ckt.pl or ckt.nl or not ckt.N:
+        return None
+    C, G = sp.csr_matrix(ckt.C), sp.csr_matrix(ckt.G)
+    dyn = np.asarray(abs(C).sum(axis=1)).ravel() > 0
+    M = (sp.diags(dyn.astype(float)) @ C + sp.diags((~dyn).astype(float)) @ G).tocsc()
+    rhs = np.where(dyn, q0, ckt.u(t))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            x = spla.spsolve(M, rhs)
+        except Exception:  # noqa: BLE001 - singular (MatrixRankWarning) or not factorizable: no consistent start
+            return None
+    x = np.atleast_1d(np.asarray(x, float))
+    if not np.all(np.isfinite(x)) or np.abs(M @ x - rhs).max(initial=0.0) > 1e-9 * max(1.0, np.abs(rhs).max()):
+        return None
+    return x
+
+
 def operating_point_ic(ckt: Circuit, netlist, t: float = 0.0) -> np.ndarray:
     """DC operating point with the ``.ic`` nodes held at their values (SPICE: forced during the bias solution,
     released for the transient). Sets the PL device states of ``ckt``."""
@@ -1240,6 +1485,14 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         spec = engine(spec.fallback)
         ckt.set_states(s0)                      # the initial diode states
     method = spec.result_label
+    if uic and t_full.size and t_full[0] == 0.0:
+        # the t = 0 sample as SPICE reports it: the algebraic unknowns consistent with the held charges and fluxes
+        # (the integration itself starts from q0 either way)
+        xc = consistent_uic_start(ckt, q0)
+        if xc is not None:
+            # where the raw UIC state already is the consistent value (to rounding), keep it exactly (IC=1 shows 1)
+            same = np.abs(xc - x0) <= 1e-12 * max(1.0, float(np.abs(xc).max(initial=0.0)))
+            Y[:, 0] = np.where(same, x0, xc)[rows_out]
     t_int, c_int = _time.perf_counter() - t_int, _time.process_time() - c_int
     keep = t_full >= start * (1 - 1e-12) if start > 0 else np.ones(t_full.size, bool)
     t_res = t_full[keep]

@@ -282,12 +282,15 @@ def test_spice_round_trip_gives_the_same_board(tmp_path):
     nl.write(str(cir))
     back = read_spice(str(cir))
     assert [(c.kind, c.name, c.nodes) for c in back.components] == [(c.kind, c.name, c.nodes) for c in nl.components]
-    trim = nl.meta.get("diode_trim", {})   # the SPICE text lowers conducting rows' sources by their diode drop
+    # the SPICE text lowers conducting rows' sources by their diode drop; the readout map carries that trim, and
+    # the reader takes it off again: the read IR has the synthesized values and the same meta["diode_trim"]
+    trim = nl.meta.get("diode_trim", {})
+    assert trim and back.meta["diode_trim"] == pytest.approx(trim, rel=1e-15)
     for a, b in zip(back.components, nl.components):
         if b.value is None:
             assert a.value is None
         else:
-            assert a.value == pytest.approx(b.value + trim.get(b.name, 0.0), rel=1e-15, abs=1e-15)
+            assert a.value == pytest.approx(b.value, rel=1e-15, abs=1e-15)
     assert back.readout.nodes == nl.readout.nodes
     b1, b2 = kicad.build_board(nl), kicad.build_board(back)
     assert b1.nets() == b2.nets()

@@ -133,8 +133,8 @@ def test_load_problem_suffix_case_insensitive(tmp_path):
 def test_json_round_trip_hypothesis(tmp_path, qp):
     save_json(qp, tmp_path / "p.json")
     back = load_problem(tmp_path / "p.json")
-    assert_same_qp(back, qp, c0=False)
-    assert back.c0 == 0.0 and back.name == "p"
+    assert_same_qp(back, qp)            # c0 included: the JSON format stores it
+    assert back.name == "p"
 
 
 def test_json_round_trip_seeded(tmp_path):
@@ -173,7 +173,8 @@ def _assert_load_fails(p, exc, words):
 
 @pytest.mark.parametrize("text, exc, words", [
     ('{"H": [[1]], "name": "x"}', ProblemFileError, ["'name'", "H, f, A_ineq, b_ineq, A_eq, b_eq, lb, ub"]),
-    ('{"H": [[1]], "c0": 1}', ProblemFileError, ["'c0'", "allowed keys"]),
+    ('{"H": [[1]], "c0": "one"}', ProblemFileError, ["c0", "'one'"]),
+    ('{"H": [[1]], "c": 1}', ProblemFileError, ["'c'", "allowed keys"]),
     ('[[1]]', ProblemFileError, ["top level", "object"]),
     ('{"H": [[1, 0], [0, 1]], "f": [1, 2, 3]}', ShapeError, ["f", "length 2", "3"]),
     ('{"H": [[1, 0], [0]]}', ShapeError, ["H[1]", "row has 1"]),
@@ -372,7 +373,14 @@ def test_qps_fixed_format_names_with_spaces(tmp_path):
     np.testing.assert_array_equal(qp.ub, [8.0, np.inf])
     # the free reader splits "X ONE" into two tokens and fails, naming the line
     with pytest.raises(ProblemFileError, match=rf"{p}:3: ROWS"):
-        load_problem(p)
+        load_problem(p, fmt="free")
+    # the default (auto) falls back to the fixed columns and reads the same problem
+    auto = load_problem(p)
+    assert auto.meta["mps_format"] == "fixed" and qp.meta["mps_format"] == "fixed"
+    for key in ("H", "A_ineq"):
+        np.testing.assert_array_equal(getattr(auto, key).toarray(), getattr(qp, key).toarray())
+    for key in ("f", "b_ineq", "lb", "ub"):
+        np.testing.assert_array_equal(getattr(auto, key), getattr(qp, key))
 
 
 def _as_fixed(text):

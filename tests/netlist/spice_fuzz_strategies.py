@@ -41,17 +41,40 @@ run
 .endc
 .end
 """
+# a second base deck in the styles strangers bring: vendor macro with F/H sources, a nested definition, a repeating
+# PWL, LTspice's ".tran 0 ..." and ".backanno"
+STRANGER_DECK = """* vendor style
+.SUBCKT AMP 1 2 3
+.subckt stage a b
+Rs a b 1k
+Cs b 0 1n
+.ends stage
+VS1 1 4 0
+F1 0 5 VS1 10
+H1 6 0 VS1 1k
+R4 4 2 1k
+R5 5 0 1k
+X1 6 3 stage
+.ENDS AMP
+V1 in 0 PWL(0 0 1u 1 2u 0) r=0 td=1u
+XA in 0 out AMP
+Rl out 0 10k
+.tran 10n 20u 0 10n
+.backanno
+.end
+"""
 _NUMS = ["1", "0", "-1", "1k", "2.2u", "1meg", "10mil", "1e-3", "1e400", "-1e400", "nan", "inf", "1x2", "1e", ".5",
          "5.", "+3", "--1", "1e308k", "0.0", "1f", "{1+1}", "{rb*2}", "{1/0}", "{", "}", "'2*3'", "{half(4)}",
          "{x}", "{9^9^9}", "{sqrt(-1)}", "1T", "3p", "{(1)}", "{" + "(" * 50 + "1" + ")" * 50 + "}"]
 _NAMES = ["a", "b", "0", "gnd", "in", "out", "x", "y", "n+1", "n.1", "A-B", "é", "node(1)", "v", "{a}", "=", "(",
           ")", "\"q\"", "x" * 80]
 _KW = ["DC", "AC", "PULSE(", "PWL(", "SIN(", "EXP(", "SFFM(", "AM(", ")", "(", "=", "IC=", "m=", "tc=", "temp=",
-       "POLY(1)", "VALUE", "uic", "params:", "r=", "off", "scale=", ","]
+       "POLY(1)", "VALUE", "uic", "params:", "r=", "off", "scale=", ",", "td=", "VS1", "L1"]
 _DOT = [".op", ".tran", ".options", ".option", ".model", ".param", ".func", ".subckt", ".ends", ".control",
         ".endc", ".include", ".lib", ".endl", ".ic", ".nodeset", ".temp", ".global", ".print", ".end", ".ac",
-        ".foo", ".inc", ".params", ".meas"]
-_ELEM = ["R1", "R2", "C1", "L1", "V1", "I1", "D1", "E1", "G1", "X1", "Q1", "M1", "K1", "B1", "Rx", "r_é", "1R"]
+        ".foo", ".inc", ".params", ".meas", ".backanno", ".ENDS"]
+_ELEM = ["R1", "R2", "C1", "L1", "V1", "I1", "D1", "E1", "G1", "X1", "Q1", "M1", "K1", "B1", "Rx", "r_é", "1R", "F1",
+         "H1", "VS1"]
 _FILES = ["missing.inc", "/dev/zero", "/dev/null", ".", "/", "../x", "'q'", "\"\"", "/proc/self/status"]
 
 
@@ -107,7 +130,9 @@ def _mutate(draw, text: str, rounds: int) -> str:
 @st.composite
 def spice_deck(draw) -> str:
     """An adversarial deck (text)."""
-    kind = draw(st.integers(0, 4))
+    kind = draw(st.integers(0, 5))
+    if kind == 5:     # mutations of the strangers' deck
+        return _mutate(draw, STRANGER_DECK, draw(st.integers(0, 6)))
     if kind == 0:
         return "fuzz\n" + "\n".join(draw(st.lists(_card(), max_size=20))) + "\n"
     if kind == 1:

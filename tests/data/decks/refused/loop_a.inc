@@ -1,0 +1,2 @@
+* first half of a loop
+.include loop_b.inc

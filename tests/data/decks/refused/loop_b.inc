@@ -1,0 +1,2 @@
+* second half of a loop
+.include loop_a.inc
