@@ -31,6 +31,7 @@ from circuitqp.sim.mna import Circuit
 from circuitqp.sim.op import operating_point
 from circuitqp.synth import ArrayConfig, synthesize
 from circuitqp.testing import mpc_qp, random_qp
+from kicad_sexp import _kids, _one, _sym
 
 BOARD_ARRAY = ArrayConfig(v_rail=bom.board_rail())      # as `circuitqp kicad` synthesizes a problem file
 # KiCad pin electrical types as SKiDL numbers them (skidl.pin.pin_types)
@@ -45,37 +46,23 @@ STRANGERS = {   # name -> QP (seeded); sizes and row kinds unlike the MAV arrays
 }
 
 
-def _sym(x):
-    return x.value() if isinstance(x, sexpdata.Symbol) else x
-
-
-def _all(node, name):
-    return [c for c in node if isinstance(c, list) and c and _sym(c[0]) == name]
-
-
-def _one(node, name):
-    found = _all(node, name)
-    assert len(found) == 1, f"expected one ({name} ...) in {str(node)[:120]}"
-    return found[0]
-
-
 def parse_kicad(text: str) -> dict:
     """Components {ref: {value, footprint, lib, part, fields}} and nets {name: [(ref, pin)]} of a KiCad .net."""
     tree = sexpdata.loads(text)
     assert _sym(tree[0]) == "export"
     comps = {}
-    for c in _all(_one(tree, "components"), "comp"):
+    for c in _kids(_one(tree, "components"), "comp"):
         ref = _one(c, "ref")[1]
         assert ref not in comps, f"duplicate reference {ref}"
         src = _one(c, "libsource")
-        fields = {_one(f, "name")[1]: f[2] for f in _all(_one(c, "fields"), "field") if len(f) > 2}
+        fields = {_one(f, "name")[1]: f[2] for f in _kids(_one(c, "fields"), "field") if len(f) > 2}
         comps[ref] = {"value": _one(c, "value")[1], "footprint": _one(c, "footprint")[1],
                       "lib": _one(src, "lib")[1], "part": _one(src, "part")[1], "fields": fields}
     nets = {}
-    for n in _all(_one(tree, "nets"), "net"):
+    for n in _kids(_one(tree, "nets"), "net"):
         name = _one(n, "name")[1]
         assert name not in nets, f"duplicate net {name}"
-        nets[name] = [(_one(nd, "ref")[1], _one(nd, "pin")[1]) for nd in _all(n, "node")]
+        nets[name] = [(_one(nd, "ref")[1], _one(nd, "pin")[1]) for nd in _kids(n, "node")]
     return {"components": comps, "nets": nets, "source": _one(_one(tree, "design"), "source")[1]}
 
 

@@ -14,6 +14,7 @@ from circuitqp.netlist.spice_reader import read_spice
 from circuitqp.board.eseries import UnknownSeriesError
 from circuitqp.board.footprints import DEFAULT_FOOTPRINTS, parse_footprint
 from circuitqp.netlist.ir import GROUND, Component, Netlist, Readout
+from kicad_sexp import _kids, _one, _sym
 
 KICAD_STD_LIBS = {"Resistor_SMD", "Capacitor_SMD", "Inductor_SMD", "Package_TO_SOT_SMD", "Diode_SMD", "Package_SO",
                   "Connector_PinHeader_2.54mm"}
@@ -60,20 +61,6 @@ def synth_netlist() -> Netlist:
     qp = QP(H=[[2, 0.5], [0.5, 1]], f=[-1, -1], A_ineq=[[1, 1]], b_ineq=[0.5], A_eq=[[1, -1]], b_eq=[0.1],
             lb=[-1, -1], ub=[1, 1], name="small")
     return synthesize(qp).netlist
-
-
-def _sym(x) -> str:
-    return x.value() if isinstance(x, sexpdata.Symbol) else str(x)
-
-
-def _kids(node, head):
-    return [c for c in node[1:] if isinstance(c, list) and c and _sym(c[0]) == head]
-
-
-def _one(node, head):
-    k = _kids(node, head)
-    assert len(k) == 1, f"expected one ({head} ...) in {node[:2]}"
-    return k[0]
 
 
 def parse_net(text: str) -> dict:

@@ -13,6 +13,7 @@ from circuitqp.netlist.spice_reader import read_spice
 from circuitqp.synth import synthesize
 from circuitqp.testing import mpc_qp, random_qp
 
+from kicad_sexp import _kids, _one, _sym
 from test_kicad import array_netlist, synth_netlist
 
 #: a stranger's deck: quotes, backslashes, a command substitution and non-ASCII in the title and names (the SPICE
@@ -25,20 +26,6 @@ R\\c out\\1 x"y 3.3k
 Rd-\u00e9 x"y 0 4.7k
 .end
 """
-
-
-def _sym(x) -> str:
-    return x.value() if isinstance(x, sexpdata.Symbol) else x
-
-
-def _kids(node, head):
-    return [c for c in node[1:] if isinstance(c, list) and c and _sym(c[0]) == head]
-
-
-def _one(node, head):
-    k = _kids(node, head)
-    assert len(k) == 1, f"expected one ({head} ...) in {node[:2]}"
-    return k[0]
 
 
 def parse(text: str) -> dict:

@@ -21,24 +21,13 @@ from circuitqp.qp import QP
 from circuitqp.reference import solve_reference
 
 from circuitqp.data import maros_meszaros_dir
+from qp_asserts import assert_same_qp
 
 MM_DIR = str(maros_meszaros_dir())
 MM_FILES = sorted(glob.glob(os.path.join(MM_DIR, "*.mat")))
 
 
 # ---------------------------------------------------------------------------------------------------- helpers
-def assert_same_qp(a: QP, b: QP, c0=True):
-    """Exact equality of every matrix, vector (infinities included) and, optionally, c0."""
-    for k in ("H", "A_ineq", "A_eq"):
-        A, B = getattr(a, k), getattr(b, k)
-        assert A.shape == B.shape, k
-        assert (A != B).nnz == 0, k
-    for k in ("f", "b_ineq", "b_eq", "lb", "ub"):
-        assert np.array_equal(getattr(a, k), getattr(b, k)), k
-    if c0:
-        assert a.c0 == b.c0
-
-
 def random_qp(rng, n, p, q, density=0.4, name="rand") -> QP:
     """Seeded random QP with sparse symmetric H, some infinite b_ineq/bounds, and c0."""
     L = sp.random(n, n, density=density, random_state=rng, data_rvs=rng.standard_normal)

@@ -18,6 +18,7 @@ from circuitqp.errors import InputError
 from circuitqp.io import load_problem, save_json, write_qps
 from circuitqp.qp import QP
 from io_fuzz_strategies import problem_case
+from qp_asserts import assert_same_qp
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CORPUS = os.path.join(os.path.dirname(HERE), "data", "problems")
@@ -31,17 +32,6 @@ INF = np.inf
 
 def path(name):
     return os.path.join(CORPUS, name)
-
-
-def assert_same_qp(a: QP, b: QP):
-    """Exact equality of every matrix, vector (infinities included) and c0."""
-    for k in ("H", "A_ineq", "A_eq"):
-        A, B = getattr(a, k), getattr(b, k)
-        assert A.shape == B.shape, k
-        assert (A != B).nnz == 0, k
-    for k in ("f", "b_ineq", "b_eq", "lb", "ub"):
-        assert np.array_equal(getattr(a, k), getattr(b, k)), k
-    assert a.c0 == b.c0
 
 
 def assert_qp(qp: QP, **want):
