@@ -145,10 +145,41 @@ class OneSidedRows(Reduction):
                 if both.size < len(eq_origin):
                     M, r = sp.vstack(eq_blocks).tocsr(), np.concatenate(eq_rhs)
                     eq_blocks, eq_rhs, eq_origin = [M[both]], [r[both]], [eq_origin[i] for i in both]
-        out = QP(qp.H, qp.f, sp.vstack(blocks).tocsr(), np.concatenate(rhs), sp.vstack(eq_blocks).tocsr(),
+        A_all, b_all = sp.vstack(blocks).tocsr(), np.concatenate(rhs)
+        distinct = distinct_rows(A_all, b_all)
+        if distinct.size < A_all.shape[0]:
+            # parallel rows (the same row up to a positive factor, e.g. a bound also stated as a row): only the
+            # tightest can be active alone, and two active copies make the row multipliers non-unique (the array's
+            # row loops singular); the dropped rows' multipliers are 0 in the original QP (selection maps)
+            A_all, b_all, origin = A_all[distinct], b_all[distinct], [origin[i] for i in distinct]
+        out = QP(qp.H, qp.f, A_all, b_all, sp.vstack(eq_blocks).tocsr(),
                  np.concatenate(eq_rhs), c0=qp.c0, name=qp.name,
                  meta={**qp.meta, "row_origin": origin, "eq_origin": eq_origin})
         return out, AffineMap.identity(n)
+
+
+def distinct_rows(A: sp.csr_matrix, b: np.ndarray, digits: int = 12) -> np.ndarray:
+    """Indices (sorted) of the rows of ``A x <= b`` left when every group of parallel rows (equal after dividing
+    each by its largest |entry|, to ``digits`` decimals) is reduced to its tightest member (smallest b / scale;
+    the first on ties). All-zero rows are kept. O(nnz log) time."""
+    A = sp.csr_matrix(A, copy=True)
+    A.sort_indices()
+    best = {}
+    keep = []
+    for i in range(A.shape[0]):
+        lo, hi = A.indptr[i], A.indptr[i + 1]
+        vals = A.data[lo:hi]
+        scale = float(np.abs(vals).max(initial=0.0))
+        if scale == 0.0:
+            keep.append(i)
+            continue
+        key = (A.indices[lo:hi].tobytes(), np.round(vals / scale, digits).tobytes())
+        r = float(b[i]) / scale
+        j = best.get(key)
+        if j is None or r < j[0]:
+            best[key] = (r, i)
+    keep.extend(i for _, i in best.values())
+    return np.array(sorted(keep), dtype=int)
 
 
 class ChangeOfVariables(Reduction):

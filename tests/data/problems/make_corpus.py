@@ -98,9 +98,7 @@ put("c0_coo.json", {"H": {"shape": [2, 2], "row": [0, 1, 1], "col": [0, 1, 1], "
 put("bom_crlf.json", "\ufeff" + json.dumps({"H": [[2, 0], [0, 2]], "f": [10, 10], "lb": [-3, -2], "ub": [5, 5]},
                                           indent=1), newline="\r\n", same_as="neg_lower.json")
 put("parallel_active_rows.json", {"H": [[2, 0], [0, 2]], "f": [-4, -4], "A_ineq": [[1, 1], [2, 2]],
-                                  "b_ineq": [1, 2]},
-    known={"solve": "RangeError: two parallel active rows (x1 + x2 <= 1 stated twice, scaled) make the row "
-                    "multipliers non-unique; reductions.OneSidedRows keeps both"})
+                                  "b_ineq": [1, 2]})    # OneSidedRows keeps the tightest of parallel rows
 put("mixed_keys.json", {"H": [[1]], "q": [1]}, solve=BADFILE, rounds=BADFILE)
 
 # ------------------------------------------------------------------------------------------------ QPS / MPS
