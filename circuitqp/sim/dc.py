@@ -87,7 +87,8 @@ def lemke(M: np.ndarray, q: np.ndarray, max_pivots: int | None = None, tol: floa
         pos = col > tol * scale
         if not np.any(pos):
             raise InfeasibleError("no consistent diode state (ray termination): the circuit's constraints are "
-                                  "inconsistent, i.e. the QP is infeasible")
+                                  "inconsistent (an infeasible QP, or a feasible QP whose realized circuit, with its "
+                                  "part values and scaling, has no operating point)")
         ratios = np.full(n, np.inf)
         ratios[pos] = T[pos, -1] / col[pos]
         rmin = ratios.min()
