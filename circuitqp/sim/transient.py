@@ -1451,7 +1451,13 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         if ckt.pl:
             ckt.set_states([0] * len(ckt.pl))
         if has_ic and auto and not engine(method).charges:
-            method = engine(method).fallback   # the exact engine starts from node voltages; IC= charges: integrator
+            # the exact engine starts from node voltages: a linear circuit's consistent start holds the IC= charges
+            # exactly (consistent_uic_start); otherwise (PL devices, an IC the circuit cannot hold) the integrator
+            xc = consistent_uic_start(ckt, q0) if not ckt.pl else None
+            if xc is not None:
+                x0 = xc
+            else:
+                method = engine(method).fallback
     elif netlist.meta.get("ic"):
         x0 = operating_point_ic(ckt, netlist, 0.0)
     else:

@@ -44,8 +44,9 @@ def test_capacitor_ic_with_uic_discharges_like_the_exponential_in_both_engines(t
     nat = transient(nl)
     t = nat.time
     ana = np.exp(-t / 1e-3)                              # R C = 1 ms, v(0) = IC = 1 V
-    assert nat.engine == "native-bdf"
-    assert np.abs(nat.node("a") - ana).max() < 1e-4
+    # a linear circuit: the consistent UIC start holds the IC charge, so the exact engine integrates it in closed form
+    assert nat.engine == "native-exact"
+    assert np.abs(nat.node("a") - ana).max() < 1e-9
     ref = ng(text, 10e-6, 5e-3)
     assert np.abs(ref.node("a") - ana).max() < TOL
     assert np.abs(nat.node("a") - ref.node("a")).max() < TOL
