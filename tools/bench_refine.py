@@ -332,8 +332,10 @@ def cmd_mm(args) -> int:
 def _mm_table(rows: list, args, wall: float) -> None:
     """Print the solved count, the causes and the Markdown table of ``rows`` (records of :func:`_mm_child`)."""
     solved = [r for r in rows if r.get("solved_at") is not None]
-    print(f"solved {len(solved)} of {len(rows)} (<= 1e-6 relative objective and infeasibility within "
-          f"{args.rounds} rounds; CPU limit {args.cpu_limit:g} s per problem; wall {wall:.0f} s)")
+    how = (f"{args.rounds} rounds; CPU limit {args.cpu_limit:g} s per problem; wall {wall:.0f} s" if not
+           args.table_from else f"the rounds and CPU limit the saved runs used; merged from {len(args.table_from)} "
+                                f"file(s)")
+    print(f"solved {len(solved)} of {len(rows)} (<= 1e-6 relative objective and infeasibility within {how})")
     causes = {}
     for r in rows:
         if r.get("solved_at") is None:
