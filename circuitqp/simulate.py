@@ -105,10 +105,11 @@ def prepare_netlist(nl, realization: str | None = None, part: str = "OPA2365", n
     return nl, step, stop
 
 
-def _isolated_transient(nl, step, stop, timeout):
-    """ngspice transient in the killable worker (circuitqp.sim.ngspice_proc)."""
+def _isolated_transient(nl, step, stop, timeout, tmax=None):
+    """ngspice transient in the killable worker (circuitqp.sim.ngspice_proc); ``tmax`` caps its step (default
+    ``step``)."""
     from circuitqp.sim.ngspice_proc import run_transient_isolated
-    return run_transient_isolated(nl, step, stop, timeout=timeout)
+    return run_transient_isolated(nl, step, stop, tmax=tmax, timeout=timeout)
 
 
 def ngspice_verdict(res, nl, verdict=None):
@@ -201,8 +202,7 @@ def cross_check(nl, res, step: float, stop: float, timeout: float = 120.0, metho
     stop_run = float(res.time[-1]) if len(res.time) else stop
     try:
         if other == "ngspice":
-            from circuitqp.sim.ngspice_proc import run_transient_isolated
-            other_res = run_transient_isolated(nl, step, stop_run, tmax=step / tmax_div, timeout=timeout)
+            other_res = _isolated_transient(nl, step, stop_run, timeout, tmax=step / tmax_div)
         else:
             from circuitqp.sim.transient import transient
             other_res = transient(nl, step, stop_run, method=method, stability=False)

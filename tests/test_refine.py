@@ -12,6 +12,7 @@ from circuitqp.reference import solve_reference
 from circuitqp.refine import FixedCircuit, PartTimings, RefineError, board_variations, refine
 from circuitqp.synth import synthesize
 from circuitqp.testing import random_qp
+from linear_board import rank_r_board
 
 TRIMMED_1PCT = [{"name": "resistor_tol", "tol_pct": 1.0},
                 {"name": "nic_mismatch", "tol_pct": 0.0, "matched": True, "margin": 0.0}]
@@ -144,12 +145,7 @@ def test_krylov_combiner_is_exact_after_rank_plus_one_rounds(seed, n, r):
     has rank r, the minimized predicted residual never grows and the iterate is exact after r + 1 rounds."""
     from circuitqp.refine import _anderson
     r = min(r, n)
-    rng = np.random.default_rng(seed)
-    K = rng.normal(size=(n, n)) + n * np.eye(n)
-    E = 0.05 * rng.normal(size=(n, r)) @ rng.normal(size=(r, n)) / n
-    M = (np.eye(n) - E) @ np.linalg.inv(K)
-    b = rng.normal(size=n)
-    xs = np.linalg.solve(K, b)
+    K, M, b, xs = rank_r_board(seed, n, r)
     hist = [(np.zeros(n), M @ b)]          # round 0: the board's answer from u = 0
     u, zp = _anderson(hist, n, None)
     norms = [np.linalg.norm(zp)]

@@ -1445,7 +1445,9 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
         t_full = np.concatenate([t_full[t_full < start * (1 - 1e-12)], t_out_grid])
     q0 = None
     t_op, c_op = _time.perf_counter(), _time.process_time()
-    has_ic = bool(initial_conditions(netlist, uic)[0] or initial_conditions(netlist, uic)[1])
+    ic_dev, ic_nodes = initial_conditions(netlist, uic)
+    has_ic = bool(ic_dev or ic_nodes)
+    xc = None                              # the consistent UIC start, once computed (engine choice, t = 0 sample)
     if uic:
         x0, q0 = uic_state(ckt, netlist)
         if ckt.pl:
@@ -1494,7 +1496,8 @@ def _transient(netlist, step, stop, start, method, diode, uic, v_limit, branches
     if uic and t_full.size and t_full[0] == 0.0:
         # the t = 0 sample as SPICE reports it: the algebraic unknowns consistent with the held charges and fluxes
         # (the integration itself starts from q0 either way)
-        xc = consistent_uic_start(ckt, q0)
+        if xc is None:
+            xc = consistent_uic_start(ckt, q0)
         if xc is not None:
             # where the raw UIC state already is the consistent value (to rounding), keep it exactly (IC=1 shows 1)
             same = np.abs(xc - x0) <= 1e-12 * max(1.0, float(np.abs(xc).max(initial=0.0)))

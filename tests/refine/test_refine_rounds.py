@@ -13,6 +13,7 @@ from circuitqp.qp import QP
 from circuitqp.refine import RefineError, _krylov, choose_rho, refine
 from circuitqp.synth import synthesize
 from circuitqp.testing import random_qp
+from linear_board import rank_r_board
 
 TRIMMED_1PCT = [{"name": "resistor_tol", "tol_pct": 1.0},
                 {"name": "nic_mismatch", "tol_pct": 0.0, "matched": True, "margin": 0.0}]
@@ -25,12 +26,7 @@ def test_flexible_krylov_on_the_exact_residual_never_grows_and_is_exact(seed, n,
     with rank-r error E, each with its exact residual F(p_j) = b - K p_j; the combined iterate's exact residual
     never grows, and it is exact after r + 1 inner answers."""
     r = min(r, n)
-    rng = np.random.default_rng(seed)
-    K = rng.normal(size=(n, n)) + n * np.eye(n)
-    E = 0.05 * rng.normal(size=(n, r)) @ rng.normal(size=(r, n)) / n
-    M = (np.eye(n) - E) @ np.linalg.inv(K)
-    b = rng.normal(size=n)
-    xs = np.linalg.solve(K, b)
+    K, M, b, xs = rank_r_board(seed, n, r)
     pts, res, zs = [], [], []
     u = np.zeros(n)
     norms = [np.linalg.norm(b)]
